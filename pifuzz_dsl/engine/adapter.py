@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -130,11 +131,11 @@ class EnvAdapter(ABC):
     @abstractmethod
     def state_from_json(self, data: Any) -> State: ...
 
+    @abstractmethod
     def render(self, state: State) -> np.ndarray:
-        """An RGB image ``(H, W, 3) uint8`` of ``state``."""
-        raise NotImplementedError(f"{type(self).__name__} cannot render")
+        """An RGB image ``(H, W, 3) uint8`` of ``state`` (replays and reports show it)."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - most adapters hold nothing to release
         """Release simulator resources."""
 
 

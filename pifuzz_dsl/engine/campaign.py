@@ -1,0 +1,347 @@
+"""A fuzzing campaign: the fuzzer grows the pool, the oracles judge each new state, the
+store keeps everything as it is found.
+
+Oracles run on each state as soon as it joins the pool (rather than once at the end, as
+Algorithm 2 is written), so a campaign stopped by its time limit or by Ctrl-C has a
+verdict for every pool state it kept, and bugs can be plotted against pool size
+(paper Fig. 3). The pool record of a state is written after its bugs: it marks the state
+as complete.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pifuzz_dsl import __version__
+from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch
+from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE, DuplicateFilter
+from pifuzz_dsl.engine.fuzzer import Fuzzer, FuzzSettings, PoolEntry
+from pifuzz_dsl.engine.oracles import (
+    ORACLE_NAMES,
+    ORACLES,
+    PERFECT_ORACLES,
+    Finding,
+    OracleContext,
+    OracleSettings,
+    StateEvaluation,
+)
+from pifuzz_dsl.engine.rollout import Rollouts
+from pifuzz_dsl.engine.store import CampaignStore
+
+
+class CampaignError(Exception):
+    """A campaign cannot start as configured (a user-facing message)."""
+
+
+@dataclass
+class CampaignOptions:
+    oracles: list[str]
+    master_seed: int = 0
+    time_limit: float | None = None
+    pool_size: int | None = None
+    max_trials: int | None = None
+    chunk: int = 64
+    batched: bool = True
+    dedup_tolerance: float = DEFAULT_TOLERANCE
+
+
+def available_oracles(adapter: EnvAdapter) -> list[str]:
+    """The oracles this adapter supports: the perfect ones need exhaustive search."""
+    exhaustive = isinstance(adapter, ExhaustiveSearch)
+    return [n for n in ORACLE_NAMES if exhaustive or n not in PERFECT_ORACLES]
+
+
+def resolve_oracles(requested: list[str] | None, adapter: EnvAdapter) -> list[str]:
+    available = available_oracles(adapter)
+    if not requested:
+        return available
+    names = [n.strip().lower() for n in requested if n.strip()]
+    for name in names:
+        if name not in ORACLE_NAMES:
+            raise CampaignError(f"unknown oracle {name!r}; choose from {', '.join(ORACLE_NAMES)}")
+        if name not in available:
+            raise CampaignError(
+                f"oracle {name!r} needs exhaustive search, which the "
+                f"{adapter.schema.domain!r} adapter does not offer"
+            )
+    # Keep the canonical order so records do not depend on how the user listed them.
+    return [n for n in ORACLE_NAMES if n in names]
+
+
+@dataclass
+class OracleTally:
+    bugs: int = 0
+    unique_bugs: int = 0
+    flagged_states: int = 0
+    seconds: float = 0.0
+    states: int = 0
+
+
+@dataclass
+class Progress:
+    pool_size: int
+    trials: int
+    elapsed_s: float
+    rollouts: int
+    rollouts_per_s: float
+    rejections: dict[str, int]
+    oracles: dict[str, OracleTally]
+
+
+@dataclass
+class Campaign:
+    compiled: Any
+    adapter: EnvAdapter
+    policy: Any
+    options: CampaignOptions
+    store: CampaignStore | None = None
+    tallies: dict[str, OracleTally] = field(default_factory=dict)
+    rejections: Counter[str] = field(default_factory=Counter)
+    stopped_by: str | None = None
+    _stop_requested: str | None = None
+    _bug_count: int = 0
+
+    def __post_init__(self) -> None:
+        s = self.compiled.settings
+        self.fuzzer = Fuzzer(
+            self.adapter,
+            self.policy,
+            FuzzSettings(s.inc_prob, s.pol_prob, s.div_thresh, s.walk_length),
+            self.options.master_seed,
+        )
+        if s.max_steps:
+            self.adapter.max_steps = int(s.max_steps)
+        self.rollouts = Rollouts(self.adapter, self.policy.act, batched=self.options.batched)
+        self.context = OracleContext(
+            adapter=self.adapter,
+            rollouts=self.rollouts,
+            relaxations=list(self.compiled.relaxations),
+            unrelaxations=list(self.compiled.unrelaxations),
+            helpers=self.adapter.helpers(),
+            settings=OracleSettings(
+                oracle_budget=s.oracle_budget,
+                phi_seeds=s.phi_seeds,
+                truncation=s.truncation,
+                chunk=self.options.chunk if self.options.batched else 1,
+            ),
+            master_seed=self.options.master_seed,
+        )
+        self.tallies = {name: OracleTally() for name in self.options.oracles}
+        self.dedup = DuplicateFilter(self.options.dedup_tolerance)
+        self._started = time.monotonic()
+
+    # -- control -----------------------------------------------------------------------
+    def request_stop(self, reason: str = "interrupted") -> None:
+        """Ask the campaign to stop after the state it is judging (signal-safe)."""
+        self._stop_requested = reason
+
+    def _should_stop(self) -> str | None:
+        if self._stop_requested:
+            return self._stop_requested
+        o = self.options
+        if o.pool_size is not None and len(self.fuzzer.pool) >= o.pool_size:
+            return "pool-size"
+        if o.max_trials is not None and self.fuzzer.stats.trials >= o.max_trials:
+            return "max-trials"
+        if o.time_limit is not None and self.elapsed() >= o.time_limit:
+            return "time-limit"
+        return None
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self._started
+
+    # -- the loop ------------------------------------------------------------------------
+    def run(self, on_progress: Callable[[Progress], None] | None = None) -> dict[str, Any]:
+        self._started = time.monotonic()
+        while True:
+            reason = self._should_stop()
+            if reason:
+                self.stopped_by = reason
+                break
+            entry = self.fuzzer.trial()
+            if entry is not None:
+                self._judge(entry)
+            if on_progress is not None:
+                on_progress(self.progress())
+        summary = self.summary()
+        if self.store is not None:
+            self.store.write_summary(summary)
+        return summary
+
+    def _judge(self, entry: PoolEntry) -> None:
+        evaluation = StateEvaluation(self.context, entry)
+        verdicts: dict[str, bool] = {}
+        for name in self.options.oracles:
+            started = time.monotonic()
+            result = ORACLES[name](evaluation)
+            tally = self.tallies[name]
+            tally.seconds += time.monotonic() - started
+            tally.states += 1
+            verdicts[name] = result.flagged
+            if result.flagged:
+                tally.flagged_states += 1
+            for finding in result.findings:
+                self._record_bug(finding, entry)
+        for stream in (evaluation.unrelaxed, evaluation.relaxed):
+            self.rejections.update(stream.rejections)
+        if self.store is not None:
+            self.store.add_pool_state(self.pool_record(entry, verdicts))
+
+    def pool_record(self, entry: PoolEntry, verdicts: dict[str, bool]) -> dict[str, Any]:
+        return {
+            "index": entry.index,
+            "trial": entry.trial,
+            "origin": entry.origin,
+            "walk": entry.walk,
+            "walk_actions": entry.walk_actions,
+            "seed": entry.seed,
+            "state": self.adapter.state_to_json(entry.state),
+            "vector": [float(v) for v in entry.vector],
+            "verdicts": verdicts,
+            "elapsed_s": round(self.elapsed(), 3),
+        }
+
+    def _record_bug(self, finding: Finding, entry: PoolEntry) -> None:
+        bug_id = f"B{self._bug_count:06d}"
+        self._bug_count += 1
+        state_json = self.adapter.state_to_json(finding.bug_state)
+        identity, duplicate_of = self.dedup.check(bug_id, finding.oracle, finding.seed, state_json)
+        tally = self.tallies[finding.oracle]
+        tally.bugs += 1
+        if duplicate_of is None:
+            tally.unique_bugs += 1
+        witness = None
+        if finding.witness is not None:
+            w = finding.witness
+            witness = {
+                "role": finding.witness_role,
+                "operation": w.operation,
+                "direction": "unrelax" if finding.witness_role == "unrelaxed" else "relax",
+                "params": w.params,
+                "picked": w.picked,
+                "state": (
+                    self.adapter.state_to_json(w.state)
+                    if finding.witness_role == "unrelaxed"
+                    else self.adapter.state_to_json(entry.state)
+                ),
+            }
+        record = {
+            "id": bug_id,
+            "oracle": finding.oracle,
+            "kind": finding.kind,
+            "pool_index": entry.index,
+            "pool_size": len(self.fuzzer.pool),
+            "seed": finding.seed,
+            "state": state_json,
+            "witness": witness,
+            "outcomes": _outcomes(finding),
+            "evidence": finding.evidence,
+            "identity": identity,
+            "unique": duplicate_of is None,
+            "duplicate_of": duplicate_of,
+            "elapsed_s": round(self.elapsed(), 3),
+        }
+        if self.store is not None:
+            self.store.add_bug(record)
+
+    # -- reporting ---------------------------------------------------------------------
+    def progress(self) -> Progress:
+        elapsed = self.elapsed()
+        rollouts = self.rollouts.stats.rollouts
+        return Progress(
+            pool_size=len(self.fuzzer.pool),
+            trials=self.fuzzer.stats.trials,
+            elapsed_s=elapsed,
+            rollouts=rollouts,
+            rollouts_per_s=rollouts / elapsed if elapsed > 0 else 0.0,
+            rejections=dict(self.rejections),
+            oracles=self.tallies,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        progress = self.progress()
+        stats = self.fuzzer.stats
+        return {
+            "pool_size": progress.pool_size,
+            "elapsed_s": round(progress.elapsed_s, 3),
+            "stopped_by": self.stopped_by,
+            "trials": stats.trials,
+            "fuzzer": {
+                "added": stats.added,
+                "too_close": stats.too_close,
+                "walk_ended": stats.walk_ended,
+            },
+            "rollouts": progress.rollouts,
+            "rollout_steps": self.rollouts.stats.steps,
+            "rollouts_per_s": round(progress.rollouts_per_s, 1),
+            "rejections": dict(sorted(self.rejections.items())),
+            "oracles": {
+                name: {
+                    "bugs": t.bugs,
+                    "unique_bugs": t.unique_bugs,
+                    "flagged_states": t.flagged_states,
+                    "seconds": round(t.seconds, 3),
+                    "seconds_per_state": round(t.seconds / t.states, 5) if t.states else None,
+                }
+                for name, t in self.tallies.items()
+            },
+        }
+
+
+def _outcomes(finding: Finding) -> dict[str, Any]:
+    ev = finding.evidence
+    if finding.kind == "seed-bug":
+        out = {"bug": ev.get("outcome")}
+        if "witness_outcome" in ev:
+            out["witness"] = ev["witness_outcome"]
+        return out
+    return {
+        key: ev[key]
+        for key in ("p_phi", "witness_p_phi", "p_star_per_seed", "p_star_exact")
+        if key in ev
+    }
+
+
+def campaign_metadata(
+    compiled: Any, options: CampaignOptions, policy: Any, spec_source: str, policy_source: str
+) -> dict[str, Any]:
+    """What ``campaign.json`` says: enough to reproduce the campaign."""
+    import gymnasium
+    import torch
+
+    return {
+        "pifuzz_version": __version__,
+        "versions": {
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__,
+        },
+        "spec": {
+            "source": spec_source,
+            "sha256": compiled.spec_sha256,
+            "ir_hash": compiled.ir_hash,
+            "domain": compiled.domain,
+            "adapter": compiled.adapter,
+            "adapter_kwargs": compiled.adapter_kwargs,
+        },
+        "policy": {"source": policy_source, "sha256": getattr(policy, "sha256", None)},
+        "master_seed": options.master_seed,
+        "oracles": options.oracles,
+        "settings": compiled.settings.model_dump(),
+        "options": {
+            "time_limit": options.time_limit,
+            "pool_size": options.pool_size,
+            "max_trials": options.max_trials,
+            "batched": options.batched,
+            "chunk": options.chunk,
+            "dedup_tolerance": options.dedup_tolerance,
+        },
+    }

@@ -1,0 +1,430 @@
+"""The eight oracles of the paper (Algorithm 1 and the baselines of §9.1).
+
+All oracles of one pool state share one ``StateEvaluation``: a memo of runs keyed by
+(which state, seed) and the two candidate streams. Oracles therefore see the same
+candidates and the same runs, and the paper's guaranteed relations hold on the records:
+RuleSeedBug ⊆ MMSeedBugBasic ⊆ PerfectSeedBug ⊆ FailureSeedBug, MMBug ⊆ PerfectBug,
+MMSeedBug2Bug ⊆ MMSeedBugBasic ∩ MMBug.
+
+Candidates are examined in order, in chunks: with a batching adapter a chunk of runs
+costs about as much as one, and the verdict is the one the one-at-a-time loop reaches
+(its first qualifying candidate), because the chunk is scanned in candidate order.
+
+P_φ is estimated on the state's ``phi_seeds`` (the same seeds for s and every t: paired,
+common random numbers). PerfectBug's P*_φ is the per-seed optimum on those same seeds
+(a state is counted as failing under r only if no action sequence succeeds under r);
+this is the published oracle and a lower bound on the true P*_φ. When the adapter can
+compute the true P*_φ, its value is recorded beside the verdict.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch, Run, State
+from pifuzz_dsl.engine.candidates import Candidate, CandidateStream, Operator, Rejection
+from pifuzz_dsl.engine.fuzzer import PoolEntry
+from pifuzz_dsl.engine.rollout import Rollouts, run_failed
+from pifuzz_dsl.engine.seeds import derive_seeds, generator
+
+ORACLE_NAMES = (
+    "failureseedbug",
+    "ruleseedbug",
+    "mmseedbugbasic",
+    "mmseedbugext",
+    "mmbug",
+    "mmseedbug2bug",
+    "perfectseedbug",
+    "perfectbug",
+)
+PERFECT_ORACLES = ("perfectseedbug", "perfectbug")
+
+
+@dataclass(frozen=True)
+class OracleSettings:
+    oracle_budget: int
+    phi_seeds: int
+    truncation: str
+    chunk: int = 64
+    """Candidates examined per batch; 1 gives the plain one-rollout-at-a-time path."""
+
+
+@dataclass
+class Finding:
+    """One bug an oracle reports: the state that shows it, and what proves it."""
+
+    oracle: str
+    kind: str
+    """``seed-bug`` (a failing run under one seed) or ``bug`` (P_φ higher than possible)."""
+    bug_state: State
+    seed: int | None
+    evidence: dict[str, Any]
+    witness: Candidate | None = None
+    witness_role: str | None = None
+    """``unrelaxed`` (a harder state the policy solves) or ``relaxed-from`` (the pool state)."""
+
+
+@dataclass
+class OracleResult:
+    flagged: bool
+    findings: list[Finding] = field(default_factory=list)
+    candidates_tried: int = 0
+
+
+@dataclass
+class OracleContext:
+    adapter: EnvAdapter
+    rollouts: Rollouts
+    relaxations: list[Operator]
+    unrelaxations: list[Operator]
+    helpers: dict[str, Callable[..., Any]]
+    settings: OracleSettings
+    master_seed: int
+
+
+class StateEvaluation:
+    """What the oracles learn about one pool state, computed once."""
+
+    def __init__(self, ctx: OracleContext, entry: PoolEntry) -> None:
+        self.ctx = ctx
+        self.entry = entry
+        budget = ctx.settings.oracle_budget
+        self.unrelaxed = CandidateStream(
+            ctx.adapter,
+            ctx.unrelaxations,
+            ctx.helpers,
+            entry.state,
+            generator(ctx.master_seed, "unrelax", entry.index),
+            budget,
+        )
+        self.relaxed = CandidateStream(
+            ctx.adapter,
+            ctx.relaxations,
+            ctx.helpers,
+            entry.state,
+            generator(ctx.master_seed, "relax", entry.index),
+            budget,
+        )
+        self.phi_seeds = derive_seeds(ctx.master_seed, ctx.settings.phi_seeds, "phi", entry.index)
+        self._runs: dict[tuple[Any, int], Run] = {}
+        self._solvable: dict[int, bool] = {}
+
+    # -- runs ----------------------------------------------------------------------
+    def runs(self, requests: list[tuple[Any, State, int]]) -> list[Run]:
+        """Runs for (key, state, seed) triples; missing ones are computed in one batch."""
+        missing: dict[tuple[Any, int], State] = {}
+        for key, state, seed in requests:
+            if (key, seed) not in self._runs:
+                missing[(key, seed)] = state
+        if missing:
+            keys = list(missing)
+            computed = self.ctx.rollouts.run_many([missing[k] for k in keys], [k[1] for k in keys])
+            self._runs.update(zip(keys, computed, strict=False))
+        return [self._runs[(key, seed)] for key, _, seed in requests]
+
+    def failed(self, run: Run) -> bool:
+        return run_failed(run, self.ctx.settings.truncation)
+
+    def pool_run(self) -> Run:
+        return self.runs([("s", self.entry.state, self.entry.seed)])[0]
+
+    def failures_over_seeds(self, key: Any, state: State) -> int:
+        runs = self.runs([(key, state, seed) for seed in self.phi_seeds])
+        return sum(self.failed(run) for run in runs)
+
+    def first_action(self, state: State) -> Any:
+        self.ctx.adapter.set_state(state)
+        return self.ctx.rollouts.act(self.ctx.adapter.observe()[None])[0].tolist()
+
+    def solvable(self, seed: int) -> bool:
+        adapter = self.ctx.adapter
+        if not isinstance(adapter, ExhaustiveSearch):
+            raise OracleUnavailable("the perfect oracles need an adapter with exhaustive search")
+        if seed not in self._solvable:
+            self._solvable[seed] = adapter.solvable(self.entry.state, seed)
+        return self._solvable[seed]
+
+    # -- scanning candidates in chunks -----------------------------------------------
+    def scan(
+        self,
+        stream: CandidateStream,
+        direction: str,
+        seeds: list[int],
+        accept: Callable[[Candidate, list[Run]], bool],
+        *,
+        stop_at_first: bool,
+    ) -> tuple[list[tuple[int, Candidate, list[Run]]], int]:
+        """Candidates (in order) whose runs under ``seeds`` satisfy ``accept``."""
+        hits: list[tuple[int, Candidate, list[Run]]] = []
+        chunk = max(1, self.ctx.settings.chunk)
+        tried = 0
+        for start in range(0, len(stream), chunk):
+            items = [(k, c) for k, c in stream.chunk(start, chunk) if isinstance(c, Candidate)]
+            tried = min(start + chunk, len(stream))
+            requests = [((direction, k), c.state, seed) for k, c in items for seed in seeds]
+            runs = self.runs(requests)
+            n = len(seeds)
+            for j, (k, cand) in enumerate(items):
+                cand_runs = runs[j * n : (j + 1) * n]
+                if accept(cand, cand_runs):
+                    hits.append((k, cand, cand_runs))
+                    if stop_at_first:
+                        return hits, k + 1
+        return hits, tried
+
+
+class OracleUnavailable(Exception):
+    """The adapter lacks a capability this oracle needs (e.g. exhaustive search)."""
+
+
+# -- the oracles -------------------------------------------------------------------------
+def failure_seed_bug(ev: StateEvaluation) -> OracleResult:
+    """FailureSeedBug: every failing run is reported (no avoidability check)."""
+    run = ev.pool_run()
+    if not ev.failed(run):
+        return OracleResult(False)
+    finding = Finding(
+        "failureseedbug",
+        "seed-bug",
+        ev.entry.state,
+        ev.entry.seed,
+        {"outcome": run.outcome.value, "steps": run.steps, "actions": run.actions},
+    )
+    return OracleResult(True, [finding])
+
+
+def mm_seed_bug_basic(ev: StateEvaluation) -> OracleResult:
+    """BASICSEEDBUGORACLE: s fails under r, some harder t succeeds under r (Prop. 3 (ii))."""
+    run = ev.pool_run()
+    if not ev.failed(run):
+        return OracleResult(False)
+    seed = ev.entry.seed
+    hits, tried = ev.scan(
+        ev.unrelaxed, "unrelax", [seed], lambda c, runs: not ev.failed(runs[0]), stop_at_first=True
+    )
+    if not hits:
+        return OracleResult(False, candidates_tried=tried)
+    k, cand, runs = hits[0]
+    finding = Finding(
+        "mmseedbugbasic",
+        "seed-bug",
+        ev.entry.state,
+        seed,
+        {
+            "outcome": run.outcome.value,
+            "steps": run.steps,
+            "actions": run.actions,
+            "witness_outcome": runs[0].outcome.value,
+            "witness_actions": runs[0].actions,
+            "candidate_index": k,
+            "proof": "Proposition 3 (ii): the harder state is solved under the same seed, "
+            "so this failing run was avoidable",
+        },
+        witness=cand,
+        witness_role="unrelaxed",
+    )
+    return OracleResult(True, [finding], candidates_tried=tried)
+
+
+def rule_seed_bug(ev: StateEvaluation) -> OracleResult:
+    """RuleSeedBug ("change nothing"): a harder t succeeds under r and π(s) ≠ π(t).
+    Only its true positives are reported (s itself fails under r), as in the paper."""
+    run = ev.pool_run()
+    if not ev.failed(run):
+        return OracleResult(False)
+    seed = ev.entry.seed
+    action_s = ev.first_action(ev.entry.state)
+
+    def accept(cand: Candidate, runs: list[Run]) -> bool:
+        return not ev.failed(runs[0]) and ev.first_action(cand.state) != action_s
+
+    hits, tried = ev.scan(ev.unrelaxed, "unrelax", [seed], accept, stop_at_first=True)
+    if not hits:
+        return OracleResult(False, candidates_tried=tried)
+    k, cand, runs = hits[0]
+    finding = Finding(
+        "ruleseedbug",
+        "seed-bug",
+        ev.entry.state,
+        seed,
+        {
+            "outcome": run.outcome.value,
+            "actions": run.actions,
+            "witness_outcome": runs[0].outcome.value,
+            "witness_actions": runs[0].actions,
+            "first_action": action_s,
+            "witness_first_action": ev.first_action(cand.state),
+            "candidate_index": k,
+        },
+        witness=cand,
+        witness_role="unrelaxed",
+    )
+    return OracleResult(True, [finding], candidates_tried=tried)
+
+
+def mm_seed_bug_ext(ev: StateEvaluation) -> OracleResult:
+    """EXTSEEDBUGORACLE: s succeeds under r; every easier t that fails under r is a seed-bug."""
+    run = ev.pool_run()
+    if ev.failed(run):
+        return OracleResult(False)
+    seed = ev.entry.seed
+    hits, tried = ev.scan(
+        ev.relaxed, "relax", [seed], lambda c, runs: ev.failed(runs[0]), stop_at_first=False
+    )
+    findings = [
+        Finding(
+            "mmseedbugext",
+            "seed-bug",
+            cand.state,
+            seed,
+            {
+                "outcome": runs[0].outcome.value,
+                "steps": runs[0].steps,
+                "actions": runs[0].actions,
+                "witness_outcome": run.outcome.value,
+                "witness_actions": run.actions,
+                "candidate_index": k,
+                "proof": "Proposition 3 (ii): the pool state it relaxes is solved under the "
+                "same seed",
+            },
+            witness=cand,
+            witness_role="relaxed-from",
+        )
+        for k, cand, runs in hits
+    ]
+    return OracleResult(bool(findings), findings, candidates_tried=tried)
+
+
+def mm_bug(ev: StateEvaluation) -> OracleResult:
+    """BUGORACLE: some harder t has a lower estimated P_φ than s (Prop. 3 (i))."""
+    n = len(ev.phi_seeds)
+    fails_s = ev.failures_over_seeds("s", ev.entry.state)
+    if fails_s == 0:
+        return OracleResult(False)  # P(t) < 0 is impossible: no bug can be shown
+    hits, tried = ev.scan(
+        ev.unrelaxed,
+        "unrelax",
+        ev.phi_seeds,
+        lambda c, runs: sum(ev.failed(r) for r in runs) < fails_s,
+        stop_at_first=True,
+    )
+    if not hits:
+        return OracleResult(False, candidates_tried=tried)
+    k, cand, runs = hits[0]
+    fails_t = sum(ev.failed(r) for r in runs)
+    finding = Finding(
+        "mmbug",
+        "bug",
+        ev.entry.state,
+        None,
+        {
+            "phi_seeds": ev.phi_seeds,
+            "failures": fails_s,
+            "witness_failures": fails_t,
+            "p_phi": fails_s / n,
+            "witness_p_phi": fails_t / n,
+            "candidate_index": k,
+        },
+        witness=cand,
+        witness_role="unrelaxed",
+    )
+    return OracleResult(True, [finding], candidates_tried=tried)
+
+
+def mm_seed_bug_2_bug(ev: StateEvaluation) -> OracleResult:
+    """MMSeedBug2Bug: a MMSeedBugBasic report whose witness t also has P_φ(t) < P_φ(s)."""
+    basic = mm_seed_bug_basic(ev)
+    if not basic.flagged:
+        return OracleResult(False, candidates_tried=basic.candidates_tried)
+    seed_finding = basic.findings[0]
+    witness = seed_finding.witness
+    assert witness is not None
+    k = seed_finding.evidence["candidate_index"]
+    fails_s = ev.failures_over_seeds("s", ev.entry.state)
+    fails_t = ev.failures_over_seeds(("unrelax", k), witness.state)
+    if not fails_t < fails_s:
+        return OracleResult(False, candidates_tried=basic.candidates_tried)
+    n = len(ev.phi_seeds)
+    evidence = dict(seed_finding.evidence)
+    evidence.update(
+        phi_seeds=ev.phi_seeds,
+        failures=fails_s,
+        witness_failures=fails_t,
+        p_phi=fails_s / n,
+        witness_p_phi=fails_t / n,
+    )
+    finding = Finding(
+        "mmseedbug2bug",
+        "bug",
+        ev.entry.state,
+        ev.entry.seed,
+        evidence,
+        witness=witness,
+        witness_role="unrelaxed",
+    )
+    return OracleResult(True, [finding], candidates_tried=basic.candidates_tried)
+
+
+def perfect_seed_bug(ev: StateEvaluation) -> OracleResult:
+    """PerfectSeedBug: π fails under r although some action sequence succeeds under r."""
+    run = ev.pool_run()
+    if not ev.failed(run) or not ev.solvable(ev.entry.seed):
+        return OracleResult(False)
+    finding = Finding(
+        "perfectseedbug",
+        "seed-bug",
+        ev.entry.state,
+        ev.entry.seed,
+        {"outcome": run.outcome.value, "actions": run.actions, "solvable": True},
+    )
+    return OracleResult(True, [finding])
+
+
+def perfect_bug(ev: StateEvaluation) -> OracleResult:
+    """PerfectBug: P_φ(π, s) exceeds the per-seed optimum P*_φ(s) on the same seeds."""
+    n = len(ev.phi_seeds)
+    fails_s = ev.failures_over_seeds("s", ev.entry.state)
+    if fails_s == 0:
+        return OracleResult(False)
+    unsolvable = sum(not ev.solvable(seed) for seed in ev.phi_seeds)
+    if not fails_s > unsolvable:
+        return OracleResult(False)
+    evidence: dict[str, Any] = {
+        "phi_seeds": ev.phi_seeds,
+        "failures": fails_s,
+        "unsolvable_seeds": unsolvable,
+        "p_phi": fails_s / n,
+        "p_star_per_seed": unsolvable / n,
+    }
+    adapter = ev.ctx.adapter
+    if isinstance(adapter, ExhaustiveSearch):
+        evidence["p_star_exact"] = adapter.min_failure_probability(ev.entry.state)
+    finding = Finding("perfectbug", "bug", ev.entry.state, None, evidence)
+    return OracleResult(True, [finding])
+
+
+ORACLES: dict[str, Callable[[StateEvaluation], OracleResult]] = {
+    "failureseedbug": failure_seed_bug,
+    "ruleseedbug": rule_seed_bug,
+    "mmseedbugbasic": mm_seed_bug_basic,
+    "mmseedbugext": mm_seed_bug_ext,
+    "mmbug": mm_bug,
+    "mmseedbug2bug": mm_seed_bug_2_bug,
+    "perfectseedbug": perfect_seed_bug,
+    "perfectbug": perfect_bug,
+}
+
+__all__ = [
+    "ORACLES",
+    "ORACLE_NAMES",
+    "Candidate",
+    "Finding",
+    "OracleContext",
+    "OracleResult",
+    "OracleSettings",
+    "OracleUnavailable",
+    "Rejection",
+    "StateEvaluation",
+]

@@ -1,0 +1,99 @@
+"""Runs of a policy from a state under a seed: ``E^r.σ[π, s]``, one at a time or batched.
+
+``Rollouts`` is the one place the engine turns (state, seed) pairs into runs. When the
+adapter offers ``rollout_batch`` it hands over whole batches (one policy call per step
+for all live runs); otherwise it loops. Both paths give the same runs: the batched path
+is an optimisation, never a different semantics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from pifuzz_dsl.engine.adapter import ActFn, BatchedRollouts, EnvAdapter, Outcome, Run, State
+
+
+def to_jsonable_action(action: Any) -> Any:
+    """Actions as plain JSON values (ints for Discrete, lists of floats for Box)."""
+    arr = np.asarray(action)
+    if arr.ndim == 0:
+        return arr.item()
+    return arr.tolist()
+
+
+def sample_action(space: gym.Space, rng: np.random.Generator) -> Any:
+    """A uniformly random action drawn from ``rng`` (not from the space's own generator,
+    so walks stay a function of the master seed)."""
+    if isinstance(space, gym.spaces.Discrete):
+        return int(space.start + rng.integers(space.n))
+    if isinstance(space, gym.spaces.Box):
+        return rng.uniform(space.low, space.high).astype(space.dtype)
+    if isinstance(space, gym.spaces.MultiDiscrete):
+        return (rng.random(space.nvec.shape) * space.nvec).astype(np.int64)
+    raise TypeError(f"pifuzz cannot sample actions from a {type(space).__name__} space")
+
+
+def single_rollout(adapter: EnvAdapter, act: ActFn, state: State, seed: int) -> Run:
+    """The reference path: ``setState``, ``setSeed``, then step until the episode ends."""
+    adapter.set_state(state)
+    adapter.set_seed(seed)
+    actions: list[Any] = []
+    ret = 0.0
+    discount = 1.0
+    for step in range(adapter.max_steps):
+        obs = adapter.observe()
+        action = act(obs[None])[0]
+        result = adapter.step(action)
+        actions.append(to_jsonable_action(action))
+        ret += discount * result.reward
+        discount *= adapter.gamma
+        if result.outcome is not None:
+            return Run(result.outcome, step + 1, actions, ret)
+    return Run(Outcome.TRUNCATED, adapter.max_steps, actions, ret)
+
+
+def run_failed(run: Run, truncation_counts_as: str) -> bool:
+    """Did the run satisfy φ? A truncation counts as the spec says."""
+    if run.outcome is Outcome.FAILURE:
+        return True
+    if run.outcome is Outcome.TRUNCATED:
+        return truncation_counts_as == "failure"
+    return False
+
+
+@dataclass
+class RolloutStats:
+    rollouts: int = 0
+    steps: int = 0
+
+
+class Rollouts:
+    """Turns (state, seed) pairs into runs of one policy on one adapter."""
+
+    def __init__(self, adapter: EnvAdapter, act: ActFn, *, batched: bool = True) -> None:
+        self.adapter = adapter
+        self.act = act
+        self.batched = batched and isinstance(adapter, BatchedRollouts)
+        self.stats = RolloutStats()
+
+    def run(self, state: State, seed: int) -> Run:
+        return self.run_many([state], [seed])[0]
+
+    def run_many(self, states: Sequence[State], seeds: Sequence[int]) -> list[Run]:
+        if len(states) != len(seeds):
+            raise ValueError("states and seeds differ in length")
+        if not states:
+            return []
+        if self.batched:
+            runs = self.adapter.rollout_batch(list(states), list(seeds), self.act)  # type: ignore[attr-defined]
+        else:
+            pairs = zip(states, seeds, strict=True)
+            runs = [single_rollout(self.adapter, self.act, s, r) for s, r in pairs]
+        self.stats.rollouts += len(runs)
+        self.stats.steps += sum(run.steps for run in runs)
+        return runs
