@@ -1,0 +1,118 @@
+import json
+import subprocess
+import sys
+from collections import defaultdict
+
+from pifuzz_dsl.engine.oracles import ORACLE_NAMES
+from pifuzz_dsl.engine.store import load_campaign
+from tests.engine.conftest import run_toy_campaign
+
+TIMING = {"elapsed_s"}
+
+
+def flagged(bugs, oracle):
+    return {b["pool_index"] for b in bugs if b["oracle"] == oracle}
+
+
+def strip_timing(records):
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in records]
+
+
+def test_campaign_writes_its_folder(toy_campaign):
+    out, _, summary = toy_campaign
+    loaded = load_campaign(out)
+    assert len(loaded["pool"]) == summary["pool_size"] == 40
+    assert set(summary["oracles"]) == set(ORACLE_NAMES)
+    for name, tally in summary["oracles"].items():
+        assert tally["bugs"] == sum(b["oracle"] == name for b in loaded["bugs"])
+        assert tally["unique_bugs"] == sum(
+            b["oracle"] == name and b["unique"] for b in loaded["bugs"]
+        )
+    assert summary["rollouts"] > 0
+
+
+def test_campaign_finds_avoidable_failures(toy_campaign):
+    _, _, summary = toy_campaign
+    bugs = {name: tally["bugs"] for name, tally in summary["oracles"].items()}
+    # The greedy toy policy never looks two cells ahead: some failures are provably
+    # avoidable, and the perfect oracles confirm that not every failure is.
+    assert bugs["mmseedbugbasic"] > 0
+    assert bugs["mmseedbugext"] > 0
+    assert bugs["mmbug"] > 0
+    assert bugs["failureseedbug"] > bugs["perfectseedbug"] > 0
+
+
+def test_guaranteed_relations_of_section_9_1(toy_campaign):
+    out, _, _ = toy_campaign
+    bugs = load_campaign(out)["bugs"]
+    rule, basic = flagged(bugs, "ruleseedbug"), flagged(bugs, "mmseedbugbasic")
+    perfect_seed, failure = flagged(bugs, "perfectseedbug"), flagged(bugs, "failureseedbug")
+    mmbug, perfect = flagged(bugs, "mmbug"), flagged(bugs, "perfectbug")
+    two = flagged(bugs, "mmseedbug2bug")
+    assert rule <= basic <= perfect_seed <= failure
+    assert mmbug <= perfect
+    assert two <= basic & mmbug
+    assert basic, "the relations must be checked on a campaign that found something"
+
+
+def test_every_seed_bug_names_its_seed_and_witness(toy_campaign):
+    out, _, _ = toy_campaign
+    for bug in load_campaign(out)["bugs"]:
+        assert bug["id"].startswith("B")
+        if bug["oracle"] in {"mmseedbugbasic", "ruleseedbug", "mmseedbugext"}:
+            assert bug["seed"] is not None
+            assert bug["witness"]["operation"] in {"add_obstacle_ahead", "remove_obstacle_ahead"}
+            assert bug["outcomes"]["bug"] == "failure"
+            assert bug["outcomes"]["witness"] == "success"
+
+
+def test_duplicates_are_marked_not_dropped(toy_campaign):
+    out, _, _ = toy_campaign
+    bugs = load_campaign(out)["bugs"]
+    by_identity = defaultdict(list)
+    for bug in bugs:
+        by_identity[bug["identity"]].append(bug)
+    for group in by_identity.values():
+        assert group[0]["unique"] and group[0]["duplicate_of"] is None
+        assert all(b["duplicate_of"] == group[0]["id"] for b in group[1:])
+
+
+def test_same_seed_same_bugs(tmp_path, toy_campaign):
+    out, _, _ = toy_campaign
+    run_toy_campaign(tmp_path / "again")
+    first = strip_timing(load_campaign(out)["bugs"])
+    second = strip_timing(load_campaign(tmp_path / "again")["bugs"])
+    assert first == second
+    other = run_toy_campaign(tmp_path / "other", seed=4)[1]
+    assert (
+        strip_timing(load_campaign(tmp_path / "other")["bugs"]) != first or other["pool_size"] == 0
+    )
+
+
+def test_same_bugs_in_a_fresh_process(tmp_path, toy_campaign):
+    out, _, _ = toy_campaign
+    code = (
+        "import sys; from pathlib import Path;"
+        "from tests.engine.conftest import run_toy_campaign;"
+        "run_toy_campaign(Path(sys.argv[1]))"
+    )
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "proc")], check=True, cwd=".")
+    assert strip_timing(load_campaign(out)["bugs"]) == strip_timing(
+        load_campaign(tmp_path / "proc")["bugs"]
+    )
+
+
+def test_chunk_size_does_not_change_verdicts(tmp_path, toy_campaign):
+    out, _, _ = toy_campaign
+    run_toy_campaign(tmp_path / "plain", chunk=1)
+    plain = load_campaign(tmp_path / "plain")
+    chunked = load_campaign(out)
+    assert strip_timing(plain["bugs"]) == strip_timing(chunked["bugs"])
+    assert [p["verdicts"] for p in plain["pool"]] == [p["verdicts"] for p in chunked["pool"]]
+
+
+def test_pool_records_round_trip(toy_campaign):
+    out, campaign, _ = toy_campaign
+    for record, entry in zip(load_campaign(out)["pool"], campaign.fuzzer.pool, strict=True):
+        assert campaign.adapter.state_from_json(record["state"]) == entry.state
+        assert json.dumps(record["state"])  # plain JSON
