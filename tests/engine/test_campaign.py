@@ -116,3 +116,31 @@ def test_pool_records_round_trip(toy_campaign):
     for record, entry in zip(load_campaign(out)["pool"], campaign.fuzzer.pool, strict=True):
         assert campaign.adapter.state_from_json(record["state"]) == entry.state
         assert json.dumps(record["state"])  # plain JSON
+
+
+def test_every_bug_replays_from_its_record(toy_campaign):
+    from pifuzz_dsl.engine.replay import verify_bug
+    from pifuzz_dsl.engine.rollout import Rollouts
+    from tests.fixtures.toy_domain import GreedyToyPolicy, ToyAdapter
+
+    out, _, _ = toy_campaign
+    adapter = ToyAdapter()
+    rollouts = Rollouts(adapter, GreedyToyPolicy().act)
+    bugs = load_campaign(out)["bugs"]
+    assert {b["oracle"] for b in bugs} >= {"mmseedbugbasic", "mmbug", "perfectbug"}
+    for bug in bugs:
+        result = verify_bug(bug, adapter, rollouts, "failure")
+        assert result.reproduced, (bug["id"], bug["oracle"], result.checks)
+
+
+def test_a_tampered_record_does_not_replay(toy_campaign):
+    from pifuzz_dsl.engine.replay import verify_bug
+    from pifuzz_dsl.engine.rollout import Rollouts
+    from tests.fixtures.toy_domain import GreedyToyPolicy, ToyAdapter
+
+    out, _, _ = toy_campaign
+    adapter = ToyAdapter()
+    rollouts = Rollouts(adapter, GreedyToyPolicy().act)
+    bug = next(b for b in load_campaign(out)["bugs"] if b["oracle"] == "mmseedbugbasic")
+    tampered = dict(bug, state=bug["witness"]["state"])  # the witness succeeds: no failure
+    assert not verify_bug(tampered, adapter, rollouts, "failure").reproduced
