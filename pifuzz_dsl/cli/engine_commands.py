@@ -1,9 +1,238 @@
-"""Sub-commands of this pipeline stage (filled in by its owner)."""
+"""`pifuzz fuzz`: run a campaign with a live progress display, keep everything found."""
 
 from __future__ import annotations
 
+import signal
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
 import typer
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
+from pifuzz_dsl.engine.campaign import (
+    Campaign,
+    CampaignError,
+    CampaignOptions,
+    Progress,
+    campaign_metadata,
+    resolve_oracles,
+)
+from pifuzz_dsl.engine.loading import LoadError, instantiate_adapter, load_spec_or_ir
+from pifuzz_dsl.engine.oracles import ORACLE_NAMES
+from pifuzz_dsl.engine.store import CampaignStore, StoreError
+from pifuzz_dsl.policies import POLICY_HELP, TRUST_PICKLE_HELP, PolicyLoadError, load_policy
+
+console = Console()
+err_console = Console(stderr=True)
+
+
+def fail(message: str) -> typer.Exit:
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    return typer.Exit(2)
+
+
+def _resolve_policy(explicit: str | None, compiled: Any, spec_path: str) -> str:
+    if explicit:
+        return explicit
+    if not compiled.policy:
+        raise LoadError(f"{spec_path}: the spec names no default policy; pass --policy PATH")
+    candidate = Path(compiled.policy)
+    if not candidate.is_absolute() and not candidate.exists():
+        beside = Path(spec_path).resolve().parent / candidate
+        if beside.exists():
+            return str(beside)
+    return str(candidate)
+
+
+def _progress_table(p: Progress, limit: str) -> Table:
+    table = Table(title=f"pifuzz fuzz — {limit}", title_justify="left", expand=False)
+    table.add_column("pool", justify="right")
+    table.add_column("trials", justify="right")
+    table.add_column("elapsed", justify="right")
+    table.add_column("rollouts/s", justify="right")
+    table.add_column("rejections", justify="left")
+    rejected = ", ".join(f"{k} {v}" for k, v in sorted(p.rejections.items())) or "none"
+    table.add_row(
+        str(p.pool_size),
+        str(p.trials),
+        f"{p.elapsed_s:,.0f} s",
+        f"{p.rollouts_per_s:,.0f}",
+        rejected,
+    )
+    bugs = Table(show_header=True, expand=False)
+    bugs.add_column("oracle")
+    bugs.add_column("bugs", justify="right")
+    bugs.add_column("unique", justify="right")
+    for name, tally in p.oracles.items():
+        bugs.add_row(name, str(tally.bugs), str(tally.unique_bugs))
+    outer = Table.grid()
+    outer.add_row(table)
+    outer.add_row(bugs)
+    return outer
+
+
+def summary_table(summary: dict[str, Any]) -> Table:
+    table = Table(title="bugs found", title_justify="left")
+    table.add_column("oracle")
+    table.add_column("bugs", justify="right")
+    table.add_column("unique bugs", justify="right")
+    table.add_column("flagged states", justify="right")
+    table.add_column("s / state", justify="right")
+    for name, tally in summary["oracles"].items():
+        per_state = tally["seconds_per_state"]
+        table.add_row(
+            name,
+            str(tally["bugs"]),
+            str(tally["unique_bugs"]),
+            str(tally["flagged_states"]),
+            "-" if per_state is None else f"{per_state:.4f}",
+        )
+    return table
+
+
+def fuzz(
+    spec: Annotated[
+        Path, typer.Argument(help="A .relax spec (compiled on the fly) or its IR (.json).")
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="New folder for the campaign's records.")
+    ],
+    policy: Annotated[
+        str | None,
+        typer.Option("--policy", "-p", help=POLICY_HELP + " Default: the spec's policy."),
+    ] = None,
+    oracle: Annotated[
+        str | None,
+        typer.Option(
+            "--oracle",
+            help="Comma-separated oracles to run (default: every oracle the adapter supports): "
+            + ", ".join(ORACLE_NAMES)
+            + ".",
+        ),
+    ] = None,
+    time_limit: Annotated[
+        float | None, typer.Option("--time-limit", help="Stop after this many seconds.")
+    ] = None,
+    pool_size: Annotated[
+        int | None, typer.Option("--pool-size", help="Stop when the pool holds this many states.")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Master seed: same seed, same bugs.")] = 0,
+    plain: Annotated[
+        bool,
+        typer.Option("--plain", help="One rollout at a time (no batching); same verdicts, slower."),
+    ] = False,
+    trust_pickle: Annotated[bool, typer.Option("--trust-pickle", help=TRUST_PICKLE_HELP)] = False,
+    allow_adapter_module: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--allow-adapter-module",
+            help="Also allow adapters from modules with this prefix (importing runs that module).",
+        ),
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live progress display.")] = False,
+) -> None:
+    """Fuzz a policy: grow a pool of diverse test states and judge each with the oracles.
+
+    Stops at --time-limit, --pool-size, or Ctrl-C (a graceful stop that keeps every record).
+    Without either limit it runs until interrupted. The folder --out receives campaign.json,
+    spec.ir.json, pool.jsonl, bugs.jsonl and summary.json, written as they are found.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    if pool_size is not None and pool_size < 1:
+        raise fail("--pool-size must be at least 1")
+    if time_limit is not None and time_limit <= 0:
+        raise fail("--time-limit must be positive")
+    if seed < 0:
+        raise fail("--seed must be non-negative")
+    allowed = DEFAULT_ALLOWED_PREFIXES + tuple(allow_adapter_module or ())
+    try:
+        loaded = load_spec_or_ir(spec, allowed)
+        compiled = loaded.compiled
+        adapter = instantiate_adapter(compiled.adapter, compiled.adapter_kwargs, allowed)
+        policy_source = _resolve_policy(policy, compiled, str(spec))
+        loaded_policy = load_policy(
+            policy_source,
+            adapter.observation_space,
+            adapter.action_space,
+            trust_pickle=trust_pickle,
+        )
+        oracles = resolve_oracles(oracle.split(",") if oracle else None, adapter)
+        options = CampaignOptions(
+            oracles=oracles,
+            master_seed=seed,
+            time_limit=time_limit,
+            pool_size=pool_size,
+            batched=not plain,
+        )
+        meta = campaign_metadata(compiled, options, loaded_policy, str(spec), policy_source)
+        meta["options"]["allowed_adapter_modules"] = list(allow_adapter_module or ())
+        store = CampaignStore.create(out, meta, loaded.ir)
+    except (LoadError, PolicyLoadError, CampaignError, StoreError) as err:
+        raise fail(str(err)) from None
+
+    campaign = Campaign(compiled, adapter, loaded_policy, options, store)
+    limit = " · ".join(
+        part
+        for part in (
+            f"time limit {time_limit:g} s" if time_limit else "",
+            f"pool size {pool_size}" if pool_size else "",
+            "Ctrl-C stops and keeps everything",
+        )
+        if part
+    )
+
+    def on_signal(signum: int, _frame: object) -> None:
+        campaign.request_stop("interrupted" if signum == signal.SIGINT else "terminated")
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        if quiet or not console.is_terminal:
+            last = [0.0]
+
+            def on_progress(p: Progress) -> None:
+                now = time.monotonic()
+                if not quiet and now - last[0] > 10:
+                    last[0] = now
+                    bugs = sum(t.bugs for t in p.oracles.values())
+                    console.print(
+                        f"pool {p.pool_size}  trials {p.trials}  {p.elapsed_s:.0f} s  "
+                        f"{p.rollouts_per_s:,.0f} rollouts/s  bugs {bugs}",
+                        highlight=False,
+                    )
+
+            summary = campaign.run(on_progress)
+        else:
+            with Live(console=console, refresh_per_second=4, transient=False) as live:
+                last = [0.0]
+
+                def on_live(p: Progress) -> None:
+                    now = time.monotonic()
+                    if now - last[0] > 0.25:
+                        last[0] = now
+                        live.update(_progress_table(p, limit))
+
+                summary = campaign.run(on_live)
+                live.update(_progress_table(campaign.progress(), limit))
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        store.close()
+        adapter.close()
+
+    console.print(summary_table(summary))
+    console.print(
+        f"pool {summary['pool_size']} states, {summary['trials']} trials, "
+        f"{summary['rollouts']:,} rollouts in {summary['elapsed_s']:.1f} s "
+        f"(stopped by {summary['stopped_by']}); records in {out}/",
+        highlight=False,
+    )
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    app.command("fuzz")(fuzz)
