@@ -22,15 +22,14 @@ import numpy as np
 from pifuzz_dsl import __version__
 from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch
 from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE, DuplicateFilter
+from pifuzz_dsl.engine.executors import Executor, SerialExecutor, StateJudgement
 from pifuzz_dsl.engine.fuzzer import Fuzzer, FuzzSettings, PoolEntry
 from pifuzz_dsl.engine.oracles import (
     ORACLE_NAMES,
-    ORACLES,
     PERFECT_ORACLES,
     Finding,
     OracleContext,
     OracleSettings,
-    StateEvaluation,
 )
 from pifuzz_dsl.engine.rollout import Rollouts
 from pifuzz_dsl.engine.store import CampaignStore
@@ -75,6 +74,30 @@ def resolve_oracles(requested: list[str] | None, adapter: EnvAdapter) -> list[st
     return [n for n in ORACLE_NAMES if n in names]
 
 
+def build_oracle_context(
+    compiled: Any, adapter: EnvAdapter, policy: Any, options: CampaignOptions
+) -> OracleContext:
+    """The oracles' view of a campaign; built the same way in the campaign's process and
+    in every worker, so that all of them judge states identically."""
+    s = compiled.settings
+    if s.max_steps:
+        adapter.max_steps = int(s.max_steps)
+    return OracleContext(
+        adapter=adapter,
+        rollouts=Rollouts(adapter, policy.act, batched=options.batched),
+        relaxations=list(compiled.relaxations),
+        unrelaxations=list(compiled.unrelaxations),
+        helpers=adapter.helpers(),
+        settings=OracleSettings(
+            oracle_budget=s.oracle_budget,
+            phi_seeds=s.phi_seeds,
+            truncation=s.truncation,
+            chunk=options.chunk if options.batched else 1,
+        ),
+        master_seed=options.master_seed,
+    )
+
+
 @dataclass
 class OracleTally:
     bugs: int = 0
@@ -105,6 +128,11 @@ class Campaign:
     tallies: dict[str, OracleTally] = field(default_factory=dict)
     rejections: Counter[str] = field(default_factory=Counter)
     stopped_by: str | None = None
+    executor: Executor | None = None
+    """Where oracles run; by default in this process."""
+    judged: int = 0
+    worker_rollouts: int = 0
+    worker_steps: int = 0
     _stop_requested: str | None = None
     _bug_count: int = 0
 
@@ -116,24 +144,11 @@ class Campaign:
             FuzzSettings(s.inc_prob, s.pol_prob, s.div_thresh, s.walk_length),
             self.options.master_seed,
         )
-        if s.max_steps:
-            self.adapter.max_steps = int(s.max_steps)
-        self.rollouts = Rollouts(self.adapter, self.policy.act, batched=self.options.batched)
-        self.context = OracleContext(
-            adapter=self.adapter,
-            rollouts=self.rollouts,
-            relaxations=list(self.compiled.relaxations),
-            unrelaxations=list(self.compiled.unrelaxations),
-            helpers=self.adapter.helpers(),
-            settings=OracleSettings(
-                oracle_budget=s.oracle_budget,
-                phi_seeds=s.phi_seeds,
-                truncation=s.truncation,
-                chunk=self.options.chunk if self.options.batched else 1,
-            ),
-            master_seed=self.options.master_seed,
-        )
+        self.context = build_oracle_context(self.compiled, self.adapter, self.policy, self.options)
+        self.rollouts = self.context.rollouts
         self.tallies = {name: OracleTally() for name in self.options.oracles}
+        if self.executor is None:
+            self.executor = SerialExecutor(self.context, self.options.oracles)
         self.dedup = DuplicateFilter(self.options.dedup_tolerance)
         self._started = time.monotonic()
 
@@ -167,32 +182,34 @@ class Campaign:
                 break
             entry = self.fuzzer.trial()
             if entry is not None:
-                self._judge(entry)
+                self.executor.submit(entry)
+            for judgement in self.executor.ready():
+                self._record(judgement)
             if on_progress is not None:
                 on_progress(self.progress())
+        for judgement in self.executor.finish():
+            self._record(judgement)
         summary = self.summary()
         if self.store is not None:
             self.store.write_summary(summary)
         return summary
 
-    def _judge(self, entry: PoolEntry) -> None:
-        evaluation = StateEvaluation(self.context, entry)
-        verdicts: dict[str, bool] = {}
-        for name in self.options.oracles:
-            started = time.monotonic()
-            result = ORACLES[name](evaluation)
+    def _record(self, judgement: StateJudgement) -> None:
+        entry = self.fuzzer.pool[judgement.index]
+        for name, flagged in judgement.verdicts.items():
             tally = self.tallies[name]
-            tally.seconds += time.monotonic() - started
+            tally.seconds += judgement.seconds[name]
             tally.states += 1
-            verdicts[name] = result.flagged
-            if result.flagged:
+            if flagged:
                 tally.flagged_states += 1
-            for finding in result.findings:
-                self._record_bug(finding, entry)
-        for stream in (evaluation.unrelaxed, evaluation.relaxed):
-            self.rejections.update(stream.rejections)
+        for finding in judgement.findings:
+            self._record_bug(finding, entry)
+        self.rejections.update(judgement.rejections)
+        self.worker_rollouts += judgement.rollouts
+        self.worker_steps += judgement.steps
+        self.judged += 1
         if self.store is not None:
-            self.store.add_pool_state(self.pool_record(entry, verdicts))
+            self.store.add_pool_state(self.pool_record(entry, judgement.verdicts))
 
     def pool_record(self, entry: PoolEntry, verdicts: dict[str, bool]) -> dict[str, Any]:
         return {
@@ -237,7 +254,7 @@ class Campaign:
             "oracle": finding.oracle,
             "kind": finding.kind,
             "pool_index": entry.index,
-            "pool_size": len(self.fuzzer.pool),
+            "pool_size": entry.index + 1,
             "seed": finding.seed,
             "state": state_json,
             "witness": witness,
@@ -254,7 +271,7 @@ class Campaign:
     # -- reporting ---------------------------------------------------------------------
     def progress(self) -> Progress:
         elapsed = self.elapsed()
-        rollouts = self.rollouts.stats.rollouts
+        rollouts = self.worker_rollouts
         return Progress(
             pool_size=len(self.fuzzer.pool),
             trials=self.fuzzer.stats.trials,
@@ -279,7 +296,7 @@ class Campaign:
                 "walk_ended": stats.walk_ended,
             },
             "rollouts": progress.rollouts,
-            "rollout_steps": self.rollouts.stats.steps,
+            "rollout_steps": self.worker_steps,
             "rollouts_per_s": round(progress.rollouts_per_s, 1),
             "rejections": dict(sorted(self.rejections.items())),
             "oracles": {

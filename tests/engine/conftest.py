@@ -3,19 +3,34 @@ from pathlib import Path
 import pytest
 
 from pifuzz_dsl.engine.campaign import Campaign, CampaignOptions, resolve_oracles
+from pifuzz_dsl.engine.executors import ProcessExecutor
 from pifuzz_dsl.engine.store import CampaignStore
-from tests.fixtures.toy_domain import GreedyToyPolicy, ToyAdapter, toy_compiled
+from tests.fixtures.toy_domain import (
+    GreedyToyPolicy,
+    ToyAdapter,
+    ToyContextFactory,
+    toy_compiled,
+)
 
 
-def run_toy_campaign(out: Path | None, *, pool_size: int = 40, seed: int = 5, **options):
+def run_toy_campaign(
+    out: Path | None, *, pool_size: int = 40, seed: int = 5, workers: int = 0, **options
+):
     adapter = ToyAdapter()
     compiled = toy_compiled()
     opts = CampaignOptions(
         oracles=resolve_oracles(None, adapter), master_seed=seed, pool_size=pool_size, **options
     )
     store = CampaignStore.create(out, {"toy": True}, {"toy": True}) if out else None
-    campaign = Campaign(compiled, adapter, GreedyToyPolicy(), opts, store)
-    summary = campaign.run()
+    executor = None
+    if workers:
+        executor = ProcessExecutor(ToyContextFactory(opts), opts.oracles, workers)
+    campaign = Campaign(compiled, adapter, GreedyToyPolicy(), opts, store, executor=executor)
+    try:
+        summary = campaign.run()
+    finally:
+        if executor:
+            executor.close()
     if store:
         store.close()
     return campaign, summary

@@ -144,3 +144,15 @@ def test_a_tampered_record_does_not_replay(toy_campaign):
     bug = next(b for b in load_campaign(out)["bugs"] if b["oracle"] == "mmseedbugbasic")
     tampered = dict(bug, state=bug["witness"]["state"])  # the witness succeeds: no failure
     assert not verify_bug(tampered, adapter, rollouts, "failure").reproduced
+
+
+def test_worker_processes_give_the_same_bugs(tmp_path, toy_campaign):
+    out, _, serial = toy_campaign
+    _, parallel = run_toy_campaign(tmp_path / "workers", workers=2)
+    assert strip_timing(load_campaign(out)["bugs"]) == strip_timing(
+        load_campaign(tmp_path / "workers")["bugs"]
+    )
+    assert [p["verdicts"] for p in load_campaign(out)["pool"]] == [
+        p["verdicts"] for p in load_campaign(tmp_path / "workers")["pool"]
+    ]
+    assert parallel["rollouts"] == serial["rollouts"]
