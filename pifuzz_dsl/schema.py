@@ -18,7 +18,7 @@ do not create, and never create them.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -43,19 +43,19 @@ class BoolType(_Frozen):
     kind: Literal["bool"] = "bool"
 
 
-ScalarType = Annotated[Union[IntType, FloatType, BoolType], Field(discriminator="kind")]
+ScalarType = Annotated[IntType | FloatType | BoolType, Field(discriminator="kind")]
 
 
 class RecordType(_Frozen):
     kind: Literal["record"] = "record"
-    fields: dict[str, "FieldType"]
+    fields: dict[str, FieldType]
 
 
 class ListType(_Frozen):
     """A fixed-length sequence, e.g. LunarLander's 11 surface heights."""
 
     kind: Literal["list"] = "list"
-    element: "FieldType"
+    element: FieldType
     length: int
 
 
@@ -68,7 +68,7 @@ class SetType(_Frozen):
 
 
 FieldType = Annotated[
-    Union[IntType, FloatType, BoolType, RecordType, ListType, SetType],
+    IntType | FloatType | BoolType | RecordType | ListType | SetType,
     Field(discriminator="kind"),
 ]
 

@@ -21,7 +21,13 @@ from pifuzz_dsl.engine.campaign import (
     campaign_metadata,
     resolve_oracles,
 )
-from pifuzz_dsl.engine.loading import LoadError, instantiate_adapter, load_spec_or_ir
+from pifuzz_dsl.engine.executors import ProcessExecutor
+from pifuzz_dsl.engine.loading import (
+    LoadError,
+    SpecContextFactory,
+    instantiate_adapter,
+    load_spec_or_ir,
+)
 from pifuzz_dsl.engine.oracles import ORACLE_NAMES
 from pifuzz_dsl.engine.store import CampaignStore, StoreError
 from pifuzz_dsl.policies import POLICY_HELP, TRUST_PICKLE_HELP, PolicyLoadError, load_policy
@@ -133,6 +139,14 @@ def fuzz(
             help="Also allow adapters from modules with this prefix (importing runs that module).",
         ),
     ] = None,
+    workers: Annotated[
+        int,
+        typer.Option(
+            "--workers",
+            help="Judge pool states in this many worker processes (0: in this process). "
+            "The bugs do not depend on it.",
+        ),
+    ] = 0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live progress display.")] = False,
 ) -> None:
     """Fuzz a policy: grow a pool of diverse test states and judge each with the oracles.
@@ -150,6 +164,8 @@ def fuzz(
         raise fail("--time-limit must be positive")
     if seed < 0:
         raise fail("--seed must be non-negative")
+    if workers < 0:
+        raise fail("--workers must be 0 or more")
     allowed = DEFAULT_ALLOWED_PREFIXES + tuple(allow_adapter_module or ())
     try:
         loaded = load_spec_or_ir(spec, allowed)
@@ -176,7 +192,11 @@ def fuzz(
     except (LoadError, PolicyLoadError, CampaignError, StoreError) as err:
         raise fail(str(err)) from None
 
-    campaign = Campaign(compiled, adapter, loaded_policy, options, store)
+    executor = None
+    if workers:
+        factory = SpecContextFactory(loaded.ir, allowed, policy_source, trust_pickle, options)
+        executor = ProcessExecutor(factory, options.oracles, workers)
+    campaign = Campaign(compiled, adapter, loaded_policy, options, store, executor=executor)
     limit = " · ".join(
         part
         for part in (
@@ -222,6 +242,8 @@ def fuzz(
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+        if executor is not None:
+            executor.close()
         store.close()
         adapter.close()
 

@@ -78,7 +78,14 @@ def load_spec_or_ir(
         else:
             compiled = runtime.load_ir(path)
     except runtime.CompileError as err:
-        raise LoadError(str(err)) from None
+        from pifuzz_dsl.language.diagnostics import render
+
+        errors = [d for d in err.diagnostics if d.severity == "error"]
+        raise LoadError(
+            f"{path} does not compile:\n" + render(errors, "full", err.sources)
+        ) from None
+    except runtime.IRError as err:
+        raise LoadError(f"{path}: {err}") from None
     except (OSError, ValueError) as err:
         raise LoadError(f"{path}: {err}") from None
     return LoadedSpec(compiled, compiled.ir, str(path))
@@ -107,7 +114,7 @@ def open_campaign(root: str | Path, *, trust_pickle: bool = False) -> OpenedCamp
         compiled = runtime.load_ir(root / IR_FILE)
     except (OSError, json.JSONDecodeError, StoreError) as err:
         raise LoadError(f"{root}: unreadable campaign ({err})") from None
-    except runtime.CompileError as err:
+    except runtime.IRError as err:
         raise LoadError(f"{root / IR_FILE}: {err}") from None
     allowed = tuple(meta.get("options", {}).get("allowed_adapter_modules") or ())
     adapter = instantiate_adapter(
@@ -124,3 +131,32 @@ def open_campaign(root: str | Path, *, trust_pickle: bool = False) -> OpenedCamp
     except PolicyLoadError as err:
         raise LoadError(str(err)) from None
     return OpenedCampaign(root, meta, compiled, adapter, policy)
+
+
+@dataclass(frozen=True)
+class SpecContextFactory:
+    """Rebuilds a campaign's oracle context in a worker process from plain data: the IR,
+    the adapter allow-list and the policy's source (spawn-safe, nothing inherited)."""
+
+    ir: dict[str, Any]
+    allowed_prefixes: tuple[str, ...]
+    policy_source: str
+    trust_pickle: bool
+    options: Any
+
+    def build(self) -> tuple[Any, EnvAdapter]:
+        from pifuzz_dsl.compiler import runtime
+        from pifuzz_dsl.engine.campaign import build_oracle_context
+        from pifuzz_dsl.policies import load_policy
+
+        compiled = runtime.load_ir(self.ir)
+        adapter = instantiate_adapter(
+            compiled.adapter, compiled.adapter_kwargs, self.allowed_prefixes
+        )
+        policy = load_policy(
+            self.policy_source,
+            adapter.observation_space,
+            adapter.action_space,
+            trust_pickle=self.trust_pickle,
+        )
+        return build_oracle_context(compiled, adapter, policy, self.options), adapter
