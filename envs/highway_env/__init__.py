@@ -1,0 +1,1 @@
+"""highway-env's ``highway-fast-v0`` (2 lanes) as a pifuzz domain."""

@@ -1,0 +1,1 @@
+"""The .relax compiler: semantic checks, monotonicity proof, lint, IR, runtime operators."""

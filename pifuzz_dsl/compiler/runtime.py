@@ -1,0 +1,517 @@
+"""Compiled operators: what the engine calls on state views.
+
+Usage::
+
+    from pifuzz_dsl.compiler.runtime import compile_file, load_ir, Applied, Rejected
+
+    compiled = compile_file("specs/highway.relax")   # or load_ir("build/highway.json")
+    rng = numpy.random.default_rng(0)
+    for op in compiled.relaxations:                   # compiled.unrelaxations likewise
+        out = op.apply(view, rng, adapter.helpers())
+        if isinstance(out, Applied):
+            candidate = adapter.from_view(state, out.view)   # out.params, out.picked
+        else:
+            stats[out.kind] += 1                      # "guard" | "not_applicable" | "bounds"
+
+``apply`` never mutates ``view``: it works on a deep copy. Statements run in the order
+written: ``param`` samples from ``rng``, ``pick`` draws uniformly among the elements that
+pass its filter (none → ``not_applicable``), ``require`` checks the working copy as it is
+at that point (before the effects: the original state; after them: the candidate), and
+every write is checked against the variable's declared bounds (a violation → ``bounds``).
+The same rng state gives the same result. Expressions are interpreted by closures built
+once at load time from the IR; nothing is ``eval``-ed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import operator
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
+from pifuzz_dsl.compiler.compile import IR_VERSION, canonical_json, compile_path, ir_hash
+from pifuzz_dsl.compiler.settings import Settings
+from pifuzz_dsl.language.diagnostics import Diagnostic
+
+View = dict[str, Any]
+Helpers = dict[str, Callable[..., Any]]
+_Fn = Callable[[View, dict[str, Any]], Any]
+
+
+class CompileError(Exception):
+    """The spec did not compile; ``diagnostics`` says why (render with
+    ``pifuzz_dsl.language.diagnostics.render``)."""
+
+    def __init__(self, diagnostics: list[Diagnostic], sources: dict[str, str] | None = None):
+        self.diagnostics = diagnostics
+        self.sources = sources or {}
+        first = next((d for d in diagnostics if d.severity == "error"), None)
+        super().__init__(f"{first.location()}: {first.code} {first.message}" if first
+                         else "compilation failed")
+
+
+class IRError(Exception):
+    """An IR file is not one this runtime can load (version, hash, shape)."""
+
+
+@dataclass(frozen=True)
+class Applied:
+    view: View
+    params: dict[str, int | float | bool]
+    picked: dict[str, int]
+
+
+@dataclass(frozen=True)
+class Rejected:
+    kind: Literal["guard", "not_applicable", "bounds"]
+    reason: str
+    guard_source: str | None = None
+
+
+class _Reject(Exception):
+    def __init__(self, kind: str, reason: str, source: str | None = None) -> None:
+        super().__init__(reason)
+        self.kind, self.reason, self.source = kind, reason, source
+
+
+# ---- expressions --------------------------------------------------------------------------
+
+_BIN = {"+": operator.add, "-": operator.sub, "*": operator.mul}
+_CMP = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
+        "==": operator.eq, "!=": operator.ne}
+
+
+def _div(a: float, b: float) -> float:
+    if b == 0:
+        raise _Reject("bounds", "division by zero")
+    return a / b
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def _expr(ir: dict[str, Any]) -> _Fn:
+    k = ir["k"]
+    if k == "const":
+        c = ir["v"]
+        return lambda v, loc: c
+    if k == "state":
+        name = ir["name"]
+        return lambda v, loc: v[name]
+    if k == "local":
+        name = ir["name"]
+        return lambda v, loc: loc[name]
+    if k == "field":
+        of, name = _expr(ir["of"]), ir["name"]
+        return lambda v, loc: of(v, loc)[name]
+    if k == "index":
+        of, at = _expr(ir["of"]), _expr(ir["at"])
+
+        def index(v: View, loc: dict[str, Any]) -> Any:
+            seq, i = of(v, loc), int(at(v, loc))
+            if not 0 <= i < len(seq):
+                raise _Reject("bounds", f"index {i} outside 0..{len(seq) - 1}")
+            return seq[i]
+
+        return index
+    if k == "bin":
+        a, b = _expr(ir["a"]), _expr(ir["b"])
+        fn = _div if ir["op"] == "/" else _BIN[ir["op"]]
+        return lambda v, loc: fn(a(v, loc), b(v, loc))
+    if k == "neg":
+        a = _expr(ir["a"])
+        return lambda v, loc: -a(v, loc)
+    if k == "not":
+        a = _expr(ir["a"])
+        return lambda v, loc: not a(v, loc)
+    if k == "and":
+        a, b = _expr(ir["a"]), _expr(ir["b"])
+        return lambda v, loc: bool(a(v, loc)) and bool(b(v, loc))
+    if k == "or":
+        a, b = _expr(ir["a"]), _expr(ir["b"])
+        return lambda v, loc: bool(a(v, loc)) or bool(b(v, loc))
+    if k == "cmp":
+        a, b, fn = _expr(ir["a"]), _expr(ir["b"]), _CMP[ir["op"]]
+        return lambda v, loc: fn(a(v, loc), b(v, loc))
+    if k == "helper":
+        name, args = ir["name"], [_expr(x) for x in ir["args"]]
+
+        def helper(v: View, loc: dict[str, Any]) -> Any:
+            try:
+                fn = loc["@helpers"][name]
+            except KeyError:
+                raise IRError(f"the adapter provides no helper {name!r}") from None
+            return fn(v, *[f(v, loc) for f in args])
+
+        return helper
+    if k == "builtin":
+        name, args = ir["name"], [_expr(x) for x in ir["args"]]
+        if name == "len":
+            a = args[0]
+            return lambda v, loc: len(a(v, loc))
+        if name == "abs":
+            a = args[0]
+            return lambda v, loc: abs(a(v, loc))
+        if name in ("min", "max"):
+            a, b = args
+            fn = min if name == "min" else max
+            return lambda v, loc: fn(a(v, loc), b(v, loc))
+        a, lo, hi = args
+        return lambda v, loc: _clamp(a(v, loc), lo(v, loc), hi(v, loc))
+    if k == "quant":
+        coll, var, idx = _expr(ir["coll"]), ir["var"], ir["index"]
+        where = _expr(ir["where"]) if ir["where"] is not None else None
+        body = _expr(ir["body"])
+        want_all = ir["q"] == "all"
+
+        def quant(v: View, loc: dict[str, Any]) -> bool:
+            for i, e in enumerate(coll(v, loc)):
+                loc[var] = e
+                if idx is not None:
+                    loc[idx] = i
+                if where is not None and not where(v, loc):
+                    continue
+                if bool(body(v, loc)) != want_all:
+                    return not want_all
+            return want_all
+
+        return quant
+    raise IRError(f"unknown expression kind {k!r}")
+
+
+# ---- writes -------------------------------------------------------------------------------
+
+
+def _checker(check: dict[str, Any], what: str) -> Callable[[Any], Any]:
+    """A function that validates (and normalises) a value written to a declared variable."""
+    if check["type"] == "bool":
+        return lambda x: bool(x)
+    lo, hi = check["lo"], check["hi"]
+    is_int = check["type"] == "int"
+
+    def ok(x: Any) -> Any:
+        if is_int:
+            if isinstance(x, float):
+                if not x.is_integer():
+                    raise _Reject("bounds", f"{what} = {x} is not an integer")
+                x = int(x)
+        else:
+            x = float(x)
+            if not math.isfinite(x):
+                raise _Reject("bounds", f"{what} = {x} is not finite")
+        if x < lo or x > hi:
+            raise _Reject("bounds", f"{what} = {x:g} leaves its domain [{lo:g}, {hi:g}]")
+        return x
+
+    return ok
+
+
+def _target(ir: dict[str, Any]) -> tuple[_Fn, Callable[[View, dict[str, Any], Any], None]]:
+    k = ir["k"]
+    if k == "state":
+        name = ir["name"]
+
+        def set_state(v: View, loc: dict[str, Any], x: Any) -> None:
+            v[name] = x
+
+        return (lambda v, loc: v[name]), set_state
+    if k == "loopvar":
+        name = ir["name"]
+        ref = "@ref:" + name
+
+        def set_loop(v: View, loc: dict[str, Any], x: Any) -> None:
+            seq, i = loc[ref]
+            seq[i] = x
+            loc[name] = x
+
+        return (lambda v, loc: loc[name]), set_loop
+    if k == "field":
+        of, name = _expr(ir["of"]), ir["name"]
+
+        def set_field(v: View, loc: dict[str, Any], x: Any) -> None:
+            of(v, loc)[name] = x
+
+        return (lambda v, loc: of(v, loc)[name]), set_field
+    if k == "index":
+        of, at = _expr(ir["of"]), _expr(ir["at"])
+        get = _expr(ir)
+
+        def set_index(v: View, loc: dict[str, Any], x: Any) -> None:
+            seq, i = of(v, loc), int(at(v, loc))
+            if not 0 <= i < len(seq):
+                raise _Reject("bounds", f"index {i} outside 0..{len(seq) - 1}")
+            seq[i] = x
+
+        return get, set_index
+    raise IRError(f"unknown target kind {k!r}")
+
+
+# ---- statements ---------------------------------------------------------------------------
+
+
+@dataclass
+class _Run:
+    rng: np.random.Generator
+    params: dict[str, Any] = field(default_factory=dict)
+    picked: dict[str, int] = field(default_factory=dict)
+
+
+_Stmt = Callable[[View, dict[str, Any], _Run], None]
+
+
+def _sampler(dist: dict[str, Any]) -> Callable[[np.random.Generator], Any]:
+    kind = dist["kind"]
+    if kind == "int":
+        lo, hi = int(dist["lo"]), int(dist["hi"])
+        return lambda rng: int(rng.integers(lo, hi + 1))
+    if kind == "choice":
+        values = list(dist["values"])
+        return lambda rng: values[int(rng.integers(len(values)))]
+    lo, hi = float(dist["lo"]), float(dist["hi"])
+    lo_open, hi_open = bool(dist["lo_open"]), bool(dist["hi_open"])
+    if lo == hi:
+        return lambda rng: lo
+
+    def sample(rng: np.random.Generator) -> float:
+        while True:
+            u = float(rng.random())  # [0, 1)
+            x = hi - (hi - lo) * u if lo_open and not hi_open else lo + (hi - lo) * u
+            if (lo_open and x <= lo) or (hi_open and x >= hi):
+                continue
+            return x
+
+    return sample
+
+
+def _stmt(ir: dict[str, Any]) -> _Stmt:
+    k, where_src = ir["k"], ir.get("src")
+    if k == "param":
+        name, sample = ir["name"], _sampler(ir["dist"])
+
+        def param(v: View, loc: dict[str, Any], run: _Run) -> None:
+            x = sample(run.rng)
+            loc[name] = x
+            run.params[name] = x
+
+        return param
+    if k == "pick":
+        name, coll = ir["name"], _expr(ir["coll"])
+        where = _expr(ir["where"]) if ir["where"] is not None else None
+
+        def pick(v: View, loc: dict[str, Any], run: _Run) -> None:
+            seq = coll(v, loc)
+            if where is None:
+                cands = list(range(len(seq)))
+            else:
+                cands = []
+                for i, e in enumerate(seq):
+                    loc[name] = e
+                    if where(v, loc):
+                        cands.append(i)
+            if not cands:
+                raise _Reject("not_applicable", f"no element to pick for `{name}`", where_src)
+            i = cands[int(run.rng.integers(len(cands)))]
+            loc[name] = seq[i]
+            run.picked[name] = i
+
+        return pick
+    if k == "require":
+        cond, text = _expr(ir["cond"]), ir["text"]
+
+        def require(v: View, loc: dict[str, Any], run: _Run) -> None:
+            if not cond(v, loc):
+                raise _Reject("guard", f"guard failed: {text}", where_src)
+
+        return require
+    if k in ("aug", "assign", "scale"):
+        get, put = _target(ir["target"])
+        check = _checker(ir["check"], where_src or "value")
+        if k == "aug":
+            value, sign = _expr(ir["value"]), ir["sign"]
+
+            def new(v: View, loc: dict[str, Any]) -> Any:
+                d = value(v, loc)
+                return get(v, loc) + d if sign > 0 else get(v, loc) - d
+        elif k == "assign":
+            new = _expr(ir["value"])
+        else:
+            # toward and away share the formula; the factor's domain makes the difference
+            base, factor = _expr(ir["base"]), _expr(ir["factor"])
+
+            def new(v: View, loc: dict[str, Any]) -> Any:
+                b, f = base(v, loc), factor(v, loc)
+                return b + f * (get(v, loc) - b)
+
+        def write(v: View, loc: dict[str, Any], run: _Run) -> None:
+            put(v, loc, check(new(v, loc)))
+
+        return write
+    if k == "for":
+        coll, var, idx = _expr(ir["coll"]), ir["var"], ir["index"]
+        where = _expr(ir["where"]) if ir["where"] is not None else None
+        body = [_stmt(s) for s in ir["body"]]
+        ref = "@ref:" + var
+
+        def loop(v: View, loc: dict[str, Any], run: _Run) -> None:
+            seq = coll(v, loc)
+            for i in range(len(seq)):
+                loc[var] = seq[i]
+                loc[ref] = (seq, i)
+                if idx is not None:
+                    loc[idx] = i
+                if where is not None and not where(v, loc):
+                    continue
+                for s in body:
+                    s(v, loc, run)
+
+        return loop
+    if k == "remove":
+        name, coll = ir["name"], _expr(ir["coll"])
+
+        def remove(v: View, loc: dict[str, Any], run: _Run) -> None:
+            seq, rec = coll(v, loc), loc[name]
+            for i, e in enumerate(seq):
+                if e is rec:
+                    del seq[i]
+                    return
+            raise _Reject("not_applicable", f"`{name}` is no longer in its collection", where_src)
+
+        return remove
+    if k == "add":
+        coll, bind, max_size = _expr(ir["coll"]), ir["bind"], int(ir["max_size"])
+        fields = [(n, _expr(e), _checker(ir["checks"][n], f"{where_src}: field {n}"))
+                  for n, e in sorted(ir["fields"].items())]
+
+        def add(v: View, loc: dict[str, Any], run: _Run) -> None:
+            seq = coll(v, loc)
+            if len(seq) >= max_size:
+                raise _Reject("bounds", f"the collection already holds {max_size} elements",
+                              where_src)
+            rec = {n: chk(fn(v, loc)) for n, fn, chk in fields}
+            seq.append(rec)
+            if bind:
+                loc[bind] = rec
+
+        return add
+    raise IRError(f"unknown statement kind {k!r}")
+
+
+def _copy(x: Any) -> Any:
+    """Deep copy of a view (dicts, lists, scalars; numpy arrays copied)."""
+    if isinstance(x, dict):
+        return {k: _copy(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_copy(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.copy()
+    return x
+
+
+class Operator:
+    """One `relax` or `unrelax` operation, ready to apply."""
+
+    def __init__(self, ir: dict[str, Any]) -> None:
+        self.name: str = ir["name"]
+        self.description: str = ir["description"]
+        self.direction: Literal["relax", "unrelax"] = ir["direction"]
+        self.source: str = ir["source"]
+        self.unchecked: bool = bool(ir.get("unchecked", False))
+        self._body = [_stmt(s) for s in ir["body"]]
+
+    def apply(self, view: View, rng: np.random.Generator, helpers: Helpers | None = None
+              ) -> Applied | Rejected:
+        work = _copy(view)
+        run = _Run(rng)
+        loc: dict[str, Any] = {"@helpers": helpers or {}}
+        try:
+            for s in self._body:
+                s(work, loc, run)
+        except _Reject as r:
+            return Rejected(r.kind, r.reason, r.source)  # type: ignore[arg-type]
+        return Applied(work, run.params, run.picked)
+
+    def __repr__(self) -> str:
+        return f"Operator({self.direction} {self.name} @ {self.source})"
+
+
+@dataclass
+class CompiledSpec:
+    """A loaded IR: binding, settings and operators."""
+
+    ir: dict[str, Any]
+    domain: str
+    env_id: str | None
+    adapter: str | None
+    adapter_kwargs: dict[str, Any]
+    policy: str | None
+    ir_hash: str
+    spec_sha256: str
+    schema_version: str
+    settings: Settings
+    relaxations: list[Operator]
+    unrelaxations: list[Operator]
+
+    @property
+    def operators(self) -> list[Operator]:
+        return [*self.relaxations, *self.unrelaxations]
+
+    def to_json(self) -> str:
+        return canonical_json(self.ir)
+
+
+def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True) -> CompiledSpec:
+    """Load IR from a path or a dict; checks ``ir_version`` and the hash."""
+    if isinstance(source, dict):
+        ir = source
+    else:
+        try:
+            ir = json.loads(Path(source).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise IRError(f"{source}: cannot read IR: {exc}") from None
+    if not isinstance(ir, dict):
+        raise IRError("IR must be a JSON object")
+    if ir.get("ir_version") != IR_VERSION:
+        raise IRError(f"IR version {ir.get('ir_version')!r} is not supported (this runtime "
+                      f"reads version {IR_VERSION}); recompile the spec")
+    if verify_hash and ir.get("ir_hash") != ir_hash(ir):
+        raise IRError("IR hash mismatch: the file was edited after compilation; recompile")
+    try:
+        ops = [Operator(o) for o in ir["operators"]]
+        adapter = ir["adapter"]
+        return CompiledSpec(
+            ir=ir,
+            domain=ir["domain"],
+            env_id=ir["env_id"],
+            adapter=adapter["target"],
+            adapter_kwargs=dict(adapter["kwargs"]),
+            policy=ir["policy"],
+            ir_hash=ir["ir_hash"],
+            spec_sha256=ir["spec_sha256"],
+            schema_version=ir["schema_version"],
+            settings=Settings(**ir["settings"]),
+            relaxations=[o for o in ops if o.direction == "relax"],
+            unrelaxations=[o for o in ops if o.direction == "unrelax"],
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise IRError(f"malformed IR: {type(exc).__name__}: {exc}") from None
+
+
+def compile_file(path: str | Path,
+                 allowed_prefixes: tuple[str, ...] = DEFAULT_ALLOWED_PREFIXES) -> CompiledSpec:
+    """Compile a .relax file; raises ``CompileError`` with the diagnostics on errors."""
+    result = compile_path(path, allowed_prefixes=allowed_prefixes)
+    if result.ir is None:
+        raise CompileError(result.bag.sorted(), {result.file: result.text or ""})
+    return load_ir(result.ir)
+
+
+def spec_sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()

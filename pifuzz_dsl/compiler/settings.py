@@ -1,0 +1,116 @@
+"""Fuzzer and oracle settings (paper names), their defaults and their checks.
+
+Defaults are the paper's where it gives one (INC_PROB 0.8, POL_PROB 0.2, ORACLE_BUDGET
+500, 30 seeds for P_φ). DIV_THRESH and WALK_LENGTH are domain-specific; absent, they
+default to ``DEFAULT_DIV_THRESH``/``DEFAULT_WALK_LENGTH`` and lint warns (RLX603).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict
+
+from pifuzz_dsl.language import ast
+from pifuzz_dsl.language.diagnostics import DiagnosticBag
+
+DEFAULT_DIV_THRESH = 1.0
+DEFAULT_WALK_LENGTH = 3
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    inc_prob: float = 0.8
+    pol_prob: float = 0.2
+    div_thresh: float = DEFAULT_DIV_THRESH
+    walk_length: int = DEFAULT_WALK_LENGTH
+    oracle_budget: int = 500
+    phi_seeds: int = 30
+    truncation: Literal["failure", "success"] = "success"
+    max_steps: int | None = None
+
+
+@dataclass(frozen=True)
+class _Rule:
+    kind: Literal["prob", "float", "int", "choice"]
+    lo: float = 0.0
+    hi: float = float("inf")
+    choices: tuple[str, ...] = ()
+    warn_absent: bool = False
+    doc: str = ""
+
+
+RULES: dict[str, _Rule] = {
+    "inc_prob": _Rule("prob", 0.0, 1.0, doc="INC_PROB: probability of mutating a pool state"),
+    "pol_prob": _Rule("prob", 0.0, 1.0, doc="POL_PROB: probability of a policy-informed step"),
+    "div_thresh": _Rule("float", 0.0, 1e9, warn_absent=True,
+                        doc="DIV_THRESH: minimum Euclidean distance to the pool"),
+    "walk_length": _Rule("int", 1, 10_000, warn_absent=True,
+                         doc="WALK_LENGTH: steps of a mutation walk"),
+    "oracle_budget": _Rule("int", 1, 10_000_000, doc="ORACLE_BUDGET: samples per pool state"),
+    "phi_seeds": _Rule("int", 1, 100_000, doc="seeds used to estimate P_φ"),
+    "truncation": _Rule("choice", choices=("failure", "success"),
+                        doc="how a time-limit cut-off counts"),
+    "max_steps": _Rule("int", 1, 100_000_000, doc="episode horizon (else the adapter's)"),
+}
+
+
+def check_settings(blocks: list[ast.FuzzBlock], bag: DiagnosticBag) -> Settings:
+    """Validate the `fuzz` block(s) and return the effective settings (bad values dropped)."""
+    values: dict[str, object] = {}
+    seen: dict[str, ast.Setting] = {}
+    for block in blocks:
+        for s in block.settings:
+            rule = RULES.get(s.name)
+            if rule is None:
+                near = _nearest(s.name)
+                bag.error("RLX602", f"unknown setting `{s.name}`", s.pos,
+                          help=f"did you mean `{near}`?" if near else
+                          f"settings are: {', '.join(RULES)}")
+                continue
+            if s.name in seen:
+                bag.error("RLX604", f"setting `{s.name}` is given twice", s.pos,
+                          help=f"first given at line {seen[s.name].pos.line}"
+                          if seen[s.name].pos else None)
+                continue
+            seen[s.name] = s
+            value = _check_value(s, rule, bag)
+            if value is not None:
+                values[s.name] = value
+    for name, rule in RULES.items():
+        if rule.warn_absent and name not in seen:
+            anchor = blocks[0].pos if blocks else None
+            default = Settings.model_fields[name].default
+            bag.warning("RLX603", f"`{name}` is not set; using the default {default}", anchor,
+                        help=f"{rule.doc}; it is domain-specific, so set it explicitly")
+    return Settings(**values)
+
+
+def _check_value(s: ast.Setting, rule: _Rule, bag: DiagnosticBag) -> object | None:
+    v = s.value
+    if rule.kind == "choice":
+        word = v.name if isinstance(v, ast.Ident) else v.value if isinstance(v, ast.Str) else None
+        if word not in rule.choices:
+            bag.error("RLX605", f"`{s.name}` must be one of {', '.join(rule.choices)}", v.pos)
+            return None
+        return word
+    if not isinstance(v, ast.Num):
+        bag.error("RLX605", f"`{s.name}` needs a number", v.pos, help=rule.doc)
+        return None
+    if rule.kind == "int" and v.is_float:
+        bag.error("RLX605", f"`{s.name}` needs an integer, not {v.value}", v.pos, help=rule.doc)
+        return None
+    if not (rule.lo <= v.value <= rule.hi):
+        hi = "∞" if rule.hi == float("inf") else f"{rule.hi:g}"
+        bag.error("RLX601", f"`{s.name}` = {v.value} is out of range [{rule.lo:g}, {hi}]",
+                  v.pos, help=rule.doc)
+        return None
+    return int(v.value) if rule.kind == "int" else float(v.value)
+
+
+def _nearest(name: str) -> str | None:
+    import difflib
+
+    match = difflib.get_close_matches(name, list(RULES), n=1)
+    return match[0] if match else None

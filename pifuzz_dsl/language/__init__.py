@@ -1,0 +1,1 @@
+"""The .relax language front end: parser, AST, diagnostics, formatter."""
