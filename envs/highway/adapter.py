@@ -1,0 +1,295 @@
+"""``HighwayAdapter``: the own Highway behind the engine's ``EnvAdapter`` protocol.
+
+Besides the paper's simulator interface it offers both optional capabilities:
+``rollout_batch`` (numpy-batched, bit-identical to the one-at-a-time loop) and the exact
+searches of ``envs.highway.search`` (``solvable``, ``min_failure_probability``).
+
+Views (see ``envs/highway/schema.py``)::
+
+    {"ego": {"lane": 1, "cell": 14, "speed": 2},
+     "cars": [{"lane": 0, "cell": 46, "speed": 5, "_slot": 0}, ...]}
+
+``cars`` lists the cars *on the road*; a car's ``_slot`` names its random stream. A car
+missing from a view is removed (its slot becomes EMPTY and never re-enters); a car without
+``_slot`` takes the lowest EMPTY slot. Cars that left the road and wait to re-enter are not
+part of the view and are kept from the base state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from envs.highway import search
+from envs.highway.dynamics import (
+    DEFAULT_MAX_STEPS,
+    EMPTY,
+    GAMMA,
+    LANE_SPEEDS,
+    MAX_SPEED,
+    MIN_SPEED,
+    N_ACTIONS,
+    ON,
+    REWARD_CRASH,
+    REWARD_SUCCESS,
+    HighwayState,
+    StateBatch,
+    StepOutcome,
+    normalize_seed,
+    random_initial_state,
+    step_batch,
+    step_scalar,
+)
+from envs.highway.observation import OBS_SIZE, observe, observe_batch
+from envs.highway.render import render_state
+from envs.highway.schema import MAX_CARS, N_LANES, ROAD_LENGTH, SCHEMA
+from envs.highway.serialize import state_from_json, state_to_json
+from pifuzz_dsl.engine.adapter import (
+    ActFn,
+    CandidateRejected,
+    EnvAdapter,
+    Outcome,
+    Run,
+    StepResult,
+    View,
+)
+
+_REWARD = {StepOutcome.CRASH: REWARD_CRASH, StepOutcome.SUCCESS: REWARD_SUCCESS}
+_OUTCOME = {StepOutcome.CRASH: Outcome.FAILURE, StepOutcome.SUCCESS: Outcome.SUCCESS}
+
+
+def lane_speed(view: View, lane: int) -> int:
+    """The constant traffic speed of ``lane`` (0: 5, 1: 1)."""
+    if not 0 <= int(lane) < N_LANES:
+        raise ValueError(f"lane must be 0..{N_LANES - 1}, got {lane}")
+    return LANE_SPEEDS[int(lane)]
+
+
+def free(view: View, lane: int, cell: int) -> bool:
+    """True when neither a car nor the agent occupies ``(lane, cell)`` in ``view``."""
+    ego = view["ego"]
+    if ego["lane"] == lane and ego["cell"] == cell:
+        return False
+    return not any(c["lane"] == lane and c["cell"] == cell for c in view["cars"])
+
+
+def _int_field(record: dict[str, Any], key: str, where: str) -> int:
+    if key not in record:
+        raise ValueError(f"{where}: missing field {key!r}")
+    value = record[key]
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{where}.{key}: expected an int, got {value!r}")
+    return int(value)
+
+
+def _in_range(value: int, lo: int, hi: int, where: str) -> None:
+    if not lo <= value <= hi:
+        raise CandidateRejected(f"{where} = {value} is outside {lo}..{hi}")
+
+
+class HighwayAdapter(EnvAdapter):
+    schema: ClassVar = SCHEMA
+    gamma: float = GAMMA
+
+    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS) -> None:
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be ≥ 1, got {max_steps}")
+        self.max_steps = max_steps
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)
+        self._state: HighwayState | None = None
+        self._seed = 0
+        self._steps = 0
+        self._done = False
+
+    # -- the paper's simulator interface -------------------------------------------
+    def random_init(self, rng: np.random.Generator) -> HighwayState:
+        return random_initial_state(rng)
+
+    def set_state(self, state: HighwayState) -> None:
+        if not isinstance(state, HighwayState):
+            raise TypeError(f"expected a HighwayState, got {type(state).__name__}")
+        self._state = state
+        self._steps = 0
+        self._done = False
+
+    def set_seed(self, seed: int) -> None:
+        """The traffic seed of the run; 0 until set."""
+        self._seed = normalize_seed(seed)
+
+    def _current(self) -> HighwayState:
+        if self._state is None:
+            raise RuntimeError("set_state() before step()/get_state()/observe()")
+        return self._state
+
+    def step(self, action: Any) -> StepResult:
+        state = self._current()
+        if self._done:
+            raise RuntimeError("the run has ended; set_state() to start another")
+        nxt, outcome = step_scalar(state, int(np.asarray(action).reshape(())), self._seed)
+        self._state = nxt
+        self._steps += 1
+        result: Outcome | None = _OUTCOME.get(outcome)
+        if result is None and self._steps >= self.max_steps:
+            result = Outcome.TRUNCATED
+        self._done = result is not None
+        return StepResult(observe(nxt), _REWARD.get(outcome, 0.0), result)
+
+    def get_state(self) -> HighwayState:
+        return self._current()
+
+    def observe(self) -> np.ndarray:
+        return observe(self._current())
+
+    # -- what the engine needs around it -------------------------------------------
+    def state_vector(self, state: HighwayState) -> np.ndarray:
+        """The policy's observation (the paper's diversity space; DIV_THRESH 3.6)."""
+        return observe(state).astype(np.float64)
+
+    def to_view(self, state: HighwayState) -> View:
+        return {
+            "ego": {"lane": state.ego_lane, "cell": state.ego_cell, "speed": state.ego_speed},
+            "cars": [
+                {"lane": ln, "cell": c, "speed": w, "_slot": j}
+                for j, ln, c, w in state.cars_on_road()
+            ],
+        }
+
+    def from_view(self, state: HighwayState, view: View) -> HighwayState:
+        ego = view.get("ego")
+        cars = view.get("cars")
+        if not isinstance(ego, dict) or not isinstance(cars, list):
+            raise ValueError("a Highway view needs 'ego' (a record) and 'cars' (a list)")
+        e_lane = _int_field(ego, "lane", "ego")
+        e_cell = _int_field(ego, "cell", "ego")
+        e_speed = _int_field(ego, "speed", "ego")
+        _in_range(e_lane, 0, N_LANES - 1, "ego.lane")
+        _in_range(e_cell, 0, ROAD_LENGTH - 1, "ego.cell")
+        _in_range(e_speed, MIN_SPEED, MAX_SPEED, "ego.speed")
+        if len(cars) > MAX_CARS:
+            raise CandidateRejected(f"{len(cars)} cars on the road, at most {MAX_CARS}")
+        status = [EMPTY if s == ON else s for s in state.status]
+        lane = [ln if s != EMPTY else 0 for s, ln in zip(status, state.lane, strict=True)]
+        cell = [0] * MAX_CARS
+        speed = [w if s != EMPTY else 0 for s, w in zip(status, state.speed, strict=True)]
+        claimed: set[int] = set()
+        unslotted: list[tuple[int, int, int]] = []
+        for i, car in enumerate(cars):
+            where = f"cars[{i}]"
+            if not isinstance(car, dict):
+                raise ValueError(f"{where}: expected a record, got {car!r}")
+            ln = _int_field(car, "lane", where)
+            c = _int_field(car, "cell", where)
+            w = _int_field(car, "speed", where)
+            _in_range(ln, 0, N_LANES - 1, f"{where}.lane")
+            _in_range(c, 0, ROAD_LENGTH - 1, f"{where}.cell")
+            _in_range(w, 1, 5, f"{where}.speed")
+            if ln == e_lane and c == e_cell:
+                raise CandidateRejected(f"{where} occupies the agent's cell ({ln}, {c})")
+            if "_slot" in car:
+                j = _int_field(car, "_slot", where)
+                if not 0 <= j < MAX_CARS or j in claimed:
+                    raise ValueError(f"{where}._slot = {j} is invalid or used twice")
+                claimed.add(j)
+                status[j], lane[j], cell[j], speed[j] = ON, ln, c, w
+            else:
+                unslotted.append((ln, c, w))
+        for ln, c, w in unslotted:
+            j = next(
+                (k for k in range(MAX_CARS) if status[k] == EMPTY and k not in claimed), None
+            )
+            if j is None:
+                raise CandidateRejected(f"no free car slot (all {MAX_CARS} in use)")
+            claimed.add(j)
+            status[j], lane[j], cell[j], speed[j] = ON, ln, c, w
+        return HighwayState(
+            t=state.t,
+            ego_lane=e_lane,
+            ego_cell=e_cell,
+            ego_speed=e_speed,
+            status=tuple(status),
+            lane=tuple(lane),
+            cell=tuple(cell),
+            speed=tuple(speed),
+        )
+
+    def helpers(self) -> dict[str, Callable[..., Any]]:
+        return {"lane_speed": lane_speed, "free": free}
+
+    def state_to_json(self, state: HighwayState) -> Any:
+        return state_to_json(state)
+
+    def state_from_json(self, data: Any) -> HighwayState:
+        return state_from_json(data)
+
+    def render(self, state: HighwayState) -> np.ndarray:
+        return render_state(state)
+
+    # -- optional capabilities -------------------------------------------------------
+    def rollout(self, state: HighwayState, seed: int, act: ActFn) -> Run:
+        """One run through ``set_state/set_seed/step`` (the reference for ``rollout_batch``)."""
+        self.set_state(state)
+        self.set_seed(seed)
+        run = Run(outcome=Outcome.TRUNCATED, steps=0)
+        while True:
+            a = int(np.asarray(act(self.observe()[None, :])).reshape(-1)[0])
+            res = self.step(a)
+            run.actions.append(a)
+            run.discounted_return += GAMMA**run.steps * res.reward
+            run.steps += 1
+            if res.outcome is not None:
+                run.outcome = res.outcome
+                return run
+
+    def rollout_batch(self, states: list[HighwayState], seeds: list[int], act: ActFn) -> list[Run]:
+        """All runs at once: one ``act`` call per step for the live runs, finished runs
+        dropped. Returns exactly what ``rollout`` returns for each (state, seed)."""
+        if len(states) != len(seeds):
+            raise ValueError(f"{len(states)} states but {len(seeds)} seeds")
+        runs = [Run(outcome=Outcome.TRUNCATED, steps=0) for _ in states]
+        if not states:
+            return runs
+        batch = StateBatch.from_states(list(states))
+        seed_arr = np.array([normalize_seed(s) for s in seeds], dtype=np.uint64)
+        live = np.arange(len(states))
+        steps = 0
+        while live.size:
+            obs = observe_batch(batch)
+            actions = np.asarray(act(obs)).reshape(-1).astype(np.int64)
+            if actions.shape[0] != live.size:
+                raise ValueError(f"act returned {actions.shape[0]} actions for {live.size} runs")
+            batch, codes = step_batch(batch, actions, seed_arr[live])
+            steps += 1
+            disc = GAMMA ** (steps - 1)
+            keep = np.ones(live.size, dtype=bool)
+            for i, idx in enumerate(live):
+                run = runs[idx]
+                run.actions.append(int(actions[i]))
+                run.steps = steps
+                code = StepOutcome(int(codes[i]))
+                if code != StepOutcome.RUNNING:
+                    run.discounted_return += disc * _REWARD[code]
+                    run.outcome = _OUTCOME[code]
+                    keep[i] = False
+                elif steps >= self.max_steps:
+                    run.outcome = Outcome.TRUNCATED
+                    keep[i] = False
+            batch = batch.take(np.nonzero(keep)[0])
+            live = live[keep]
+        return runs
+
+    def solvable(self, state: HighwayState, seed: int) -> bool:
+        """Does some action sequence reach cell 100 within the horizon under ``seed``?"""
+        return search.winning_actions(state, normalize_seed(seed), self.max_steps) is not None
+
+    def winning_actions(self, state: HighwayState, seed: int) -> list[int] | None:
+        """A succeeding action sequence under ``seed`` (a witness for ``solvable``)."""
+        return search.winning_actions(state, normalize_seed(seed), self.max_steps)
+
+    def min_failure_probability(self, state: HighwayState) -> float:
+        """P*_φ(s), exact (expectimax over the re-entry events; see ``search``)."""
+        return search.min_failure_probability(state, self.max_steps)
+

@@ -1,0 +1,227 @@
+"""The exact Highway dynamics: movement, crash timing, departures, keyed re-entry, guards."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from envs.highway.dynamics import (
+    EMPTY,
+    LANE_SPEEDS,
+    MAX_CARS,
+    N_INITIAL_CARS,
+    ON,
+    P_ENTER,
+    START_CELL,
+    START_CLEAR,
+    WAITING,
+    Action,
+    HighwayState,
+    StepOutcome,
+    entry_guard,
+    entry_uniform,
+    entry_uniform_batch,
+    make_state,
+    random_initial_state,
+    step_scalar,
+)
+from tests.envs.highway_fixtures import load, walked_states
+
+
+def test_cars_move_speed_plus_one_cells_and_leave_into_waiting() -> None:
+    s = make_state((1, 20, 2), [(0, 50, 5), (1, 60, 1), (0, 97, 5)])
+    nxt, outcome = step_scalar(s, Action.KEEP, seed=0)
+    assert outcome == StepOutcome.RUNNING
+    assert nxt.t == 1
+    assert (nxt.ego_lane, nxt.ego_cell, nxt.ego_speed) == (1, 23, 2)
+    assert nxt.cell[:2] == (56, 62)
+    assert nxt.status[2] == WAITING and nxt.cell[2] == 0 and nxt.lane[2] == 0
+
+
+@pytest.mark.parametrize(
+    ("action", "lane", "speed"),
+    [
+        (Action.KEEP, 1, 3),
+        (Action.SPEED_UP, 1, 4),
+        (Action.SLOW_DOWN, 1, 2),
+        (Action.CHANGE_LEFT, 0, 3),
+    ],
+)
+def test_agent_actions(action: Action, lane: int, speed: int) -> None:
+    s = make_state((1, 20, 3), [])
+    nxt, outcome = step_scalar(s, action, seed=0)
+    assert outcome == StepOutcome.RUNNING
+    assert (nxt.ego_lane, nxt.ego_cell, nxt.ego_speed) == (lane, 20 + speed + 1, speed)
+
+
+def test_speed_stays_in_range() -> None:
+    fast = make_state((0, 20, 4), [])
+    slow = make_state((0, 20, 2), [])
+    assert step_scalar(fast, Action.SPEED_UP, 0)[0].ego_speed == 4
+    assert step_scalar(slow, Action.SLOW_DOWN, 0)[0].ego_speed == 2
+
+
+def test_changing_off_the_road_is_a_crash() -> None:
+    assert step_scalar(make_state((1, 20, 2), []), Action.CHANGE_RIGHT, 0)[1] == StepOutcome.CRASH
+    assert step_scalar(make_state((0, 20, 2), []), Action.CHANGE_LEFT, 0)[1] == StepOutcome.CRASH
+    assert step_scalar(make_state((0, 20, 2), []), Action.CHANGE_RIGHT, 0)[1] != StepOutcome.CRASH
+
+
+def test_blocked_fixture_crashes_whatever_the_action() -> None:
+    s = load("blocked_unsolvable")
+    assert all(step_scalar(s, a, 0)[1] == StepOutcome.CRASH for a in Action)
+
+
+def test_a_faster_agent_cannot_jump_over_a_car() -> None:
+    """Overtaking in the same lane always shares a cell at some τ (crash), wherever the car."""
+    for gap in range(1, 6):
+        s = make_state((1, 20, 4), [(1, 20 + gap, 1)])
+        outcomes = []
+        for _ in range(6):
+            s, outcome = step_scalar(s, Action.KEEP, 0)
+            outcomes.append(outcome)
+            if outcome != StepOutcome.RUNNING:
+                break
+        assert outcomes[-1] == StepOutcome.CRASH, gap
+
+
+def test_lane_change_happens_halfway() -> None:
+    # A speed-2 agent covers cells 20 (τ<1/3), 21 (τ<2/3), 22 (τ<1), so at τ = 1/2 it is in 21.
+    # A car in cell 21 of the old lane (occupied for τ < 1/2) is hit before the change...
+    first_half = make_state((1, 20, 2), [(1, 21, 1)])
+    assert step_scalar(first_half, Action.CHANGE_LEFT, 0)[1] == StepOutcome.CRASH
+    # ...a car at cell 22 of the old lane is not (the agent has left when it gets there)...
+    left_in_time = make_state((1, 20, 2), [(1, 22, 1)])
+    assert step_scalar(left_in_time, Action.CHANGE_LEFT, 0)[1] == StepOutcome.RUNNING
+    # ...and a car in the target lane counts only from τ = 1/2 on.
+    target_late = make_state((1, 20, 2), [(0, 19, 1)])  # in cell 20 for τ ≥ 1/2 (agent in 21)
+    assert step_scalar(target_late, Action.CHANGE_LEFT, 0)[1] == StepOutcome.RUNNING
+    target_hit = make_state((1, 20, 2), [(0, 20, 1)])  # in cell 21 for τ ≥ 1/2, like the agent
+    assert step_scalar(target_hit, Action.CHANGE_LEFT, 0)[1] == StepOutcome.CRASH
+
+
+def test_rear_end_by_a_fast_car() -> None:
+    s = load("rear_fast_car")
+    outcome = StepOutcome.RUNNING
+    for _ in range(5):
+        s, outcome = step_scalar(s, Action.KEEP, 0)
+        if outcome != StepOutcome.RUNNING:
+            break
+    assert outcome == StepOutcome.CRASH
+
+
+def test_reaching_cell_100_is_success_and_cells_beyond_do_not_collide() -> None:
+    assert step_scalar(make_state((1, 97, 2), []), Action.KEEP, 0)[1] == StepOutcome.SUCCESS
+    assert step_scalar(make_state((1, 96, 2), []), Action.KEEP, 0)[1] == StepOutcome.RUNNING
+    # speed-1 car in 99 until τ = 1/2; the agent is in 99 during [0.4, 0.6): a crash
+    met_in_99 = make_state((1, 97, 4), [(1, 99, 1)])
+    assert step_scalar(met_in_99, Action.KEEP, 0)[1] == StepOutcome.CRASH
+    # speed-2 car leaves 99 at τ = 1/3; both are in cell 100 during [0.6, 2/3): off the road
+    met_in_100 = make_state((1, 97, 4), [(1, 99, 2)])
+    assert step_scalar(met_in_100, Action.KEEP, 0)[1] == StepOutcome.SUCCESS
+
+
+def test_random_initial_state_matches_the_domain() -> None:
+    for seed in range(50):
+        s = random_initial_state(np.random.default_rng(seed))
+        assert s == random_initial_state(np.random.default_rng(seed))
+        cars = s.cars_on_road()
+        for lane, n in enumerate(N_INITIAL_CARS):
+            in_lane = [c for c in cars if c[1] == lane]
+            assert len(in_lane) == n
+            assert all(c[3] == LANE_SPEEDS[lane] for c in in_lane)
+            assert len({c[2] for c in in_lane}) == n
+        assert (s.ego_lane, s.ego_speed, s.t) == (1, 2, 0)
+        assert s.ego_cell >= START_CELL
+        lane1 = {c[2] for c in cars if c[1] == 1}
+        assert not lane1 & set(range(s.ego_cell, s.ego_cell + START_CLEAR))
+        # first such cell: every earlier candidate is blocked
+        for c in range(START_CELL, s.ego_cell):
+            assert lane1 & set(range(c, c + START_CLEAR))
+        assert sum(st == EMPTY for st in s.status) == MAX_CARS - sum(N_INITIAL_CARS)
+
+
+def test_hash_draws_scalar_equal_batch_and_are_uniform() -> None:
+    seeds = np.array([0, 1, 12345, 2**63 + 7, 2**64 - 1], dtype=np.uint64)
+    ts = np.array([0, 3, 17, 1000, 5])
+    batch = entry_uniform_batch(seeds, ts, MAX_CARS)
+    for i in range(len(seeds)):
+        for j in range(MAX_CARS):
+            assert batch[i, j] == entry_uniform(int(seeds[i]), int(ts[i]), j)
+    many = entry_uniform_batch(np.arange(2000, dtype=np.uint64), np.arange(2000), MAX_CARS)
+    assert 0.0 <= many.min() and many.max() < 1.0
+    assert abs(many.mean() - 0.5) < 0.01
+    assert abs((many < P_ENTER).mean() - P_ENTER) < 0.01
+
+
+def _trajectory(s: HighwayState, actions: list[int], seed: int) -> list[HighwayState]:
+    out = [s]
+    for a in actions:
+        s, _ = step_scalar(s, a, seed)  # keep going past a crash: compare traffic only
+        out.append(s)
+    return out
+
+
+def _remove_slot(s: HighwayState, j: int) -> HighwayState:
+    def put(xs: tuple[int, ...], v: int) -> tuple[int, ...]:
+        return tuple(v if k == j else x for k, x in enumerate(xs))
+
+    return HighwayState(
+        t=s.t, ego_lane=s.ego_lane, ego_cell=s.ego_cell, ego_speed=s.ego_speed,
+        status=put(s.status, EMPTY), lane=put(s.lane, 0), cell=put(s.cell, 0),
+        speed=put(s.speed, 0),
+    )
+
+
+def test_removing_a_car_leaves_every_other_car_identical() -> None:
+    """Slot-keyed randomness: same seed + same actions ⇒ same traffic minus the removed car."""
+    rng = np.random.default_rng(3)
+    checked_entries = 0
+    for s in [*walked_states(40, seed=11), load("waiting_cars")]:
+        actions = [int(a) for a in rng.choice([0, 1, 4], size=30)]
+        seed = int(rng.integers(0, 2**63))
+        base = _trajectory(s, actions, seed)
+        occupied = [j for j in range(MAX_CARS) if s.status[j] != EMPTY]
+        j = int(rng.choice(occupied))
+        relaxed = _trajectory(_remove_slot(s, j), actions, seed)
+        for a, b in zip(base, relaxed, strict=True):
+            assert (a.ego_lane, a.ego_cell, a.ego_speed, a.t) == (b.ego_lane, b.ego_cell,
+                                                                  b.ego_speed, b.t)
+            assert b.status[j] == EMPTY
+            for k in range(MAX_CARS):
+                if k != j:
+                    assert (a.status[k], a.lane[k], a.cell[k], a.speed[k]) == (
+                        b.status[k], b.lane[k], b.cell[k], b.speed[k])
+        checked_entries += sum(
+            1 for x, y in itertools.pairwise(base) for k in range(MAX_CARS)
+            if x.status[k] == WAITING and y.status[k] == ON
+        )
+    assert checked_entries > 5  # re-entries did happen in the compared runs
+
+
+def test_entries_respect_the_guard_and_a_full_speed_agent_is_never_caught() -> None:
+    """An entry needs the agent ≥ entry_guard(speed) cells in; from there speeding up
+    always escapes the entering car, so no entry makes a crash unavoidable."""
+    for cell in range(0, 40):
+        s = make_state((0, cell, 2), [], waiting=[(0, 5)])
+        nxt, _ = step_scalar(s, Action.SPEED_UP, seed=0)
+        for seed in range(40):
+            entered = step_scalar(s, Action.SPEED_UP, seed)[0].status[0] == ON
+            if nxt.ego_cell < entry_guard(5):
+                assert not entered
+    for cell in range(entry_guard(5), entry_guard(5) + 8):
+        for speed in (2, 3, 4):
+            s = make_state((0, cell, speed), [(0, 0, 5)])
+            outcome = StepOutcome.RUNNING
+            while outcome == StepOutcome.RUNNING:
+                s, outcome = step_scalar(s, Action.SPEED_UP, seed=1)
+            assert outcome == StepOutcome.SUCCESS, (cell, speed)
+
+
+def test_entry_frequency_matches_p_enter() -> None:
+    s = make_state((1, 40, 2), [], waiting=[(0, 5)] * 8)
+    entered = [step_scalar(s, Action.KEEP, seed)[0].status[:8] for seed in range(500)]
+    rate = np.mean([[x == ON for x in row] for row in entered])
+    assert abs(rate - P_ENTER) < 0.03
