@@ -1,0 +1,189 @@
+"""``pifuzz report`` and ``pifuzz replay``: reading what a campaign found.
+
+Both commands only read a campaign folder. Heavy imports (matplotlib, torch through the
+policy loader) happen inside the commands so that ``pifuzz --help`` and the other
+commands stay fast. A user's mistake (a missing folder, a bad index) is one line on
+stderr and exit status 2; ``replay`` exits 0 when the verdict reproduces and 1 when it
+does not.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from pifuzz_dsl.engine.loading import LoadError, OpenedCampaign
+
+if TYPE_CHECKING:
+    from pifuzz_dsl.reports.bug_replay import BugReplay
+
+TRUST_PICKLE_HELP = (
+    "Load a stable-baselines3 zip with SB3's own loader, which unpickles it and so RUNS "
+    "CODE stored in the file. Only for files you trust; without it pifuzz never unpickles."
+)
+
+EXIT_NOT_REPRODUCED = 1
+EXIT_USAGE = 2
+
+
+def _fail(message: str) -> typer.Exit:
+    console = Console(stderr=True, highlight=False)
+    console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True)
+    return typer.Exit(EXIT_USAGE)
+
+
+def _rich_table(title: str, header: list[str], rows: list[list[str]]) -> Table:
+    table = Table(title=title, title_justify="left")
+    for n, name in enumerate(header):
+        table.add_column(name, justify="left" if n == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    return table
+
+
+def report(
+    dirs: Annotated[
+        list[Path],
+        typer.Argument(help="Campaign folder(s); several folders are aggregated as repeated runs."),
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Folder for the report and bugs_vs_pool.png (default: the campaign "
+            "folder; required with several folders).",
+        ),
+    ] = None,
+    fmt: Annotated[str, typer.Option("--format", help="Report format: md or html.")] = "md",
+) -> None:
+    """Print the per-oracle bug table and write a report with the bugs-vs-pool-size plot
+    (the paper's Figure 3)."""
+    from pifuzz_dsl.reports.report import FIGURE_FILE, write_report
+    from pifuzz_dsl.reports.runs import ReportError, read_run
+    from pifuzz_dsl.reports.table import COLUMNS, fuzzer_table, oracle_rows, rejection_table
+
+    if fmt not in ("md", "html"):
+        raise _fail(f"--format {fmt!r}: choose md or html")
+    if out is None:
+        if len(dirs) > 1:
+            raise _fail("several campaign folders: give --out REPORT_DIR for the joint report")
+        out = dirs[0]
+    try:
+        runs = [read_run(d) for d in dirs]
+    except ReportError as err:
+        raise _fail(str(err)) from None
+    if out.exists() and not out.is_dir():
+        raise _fail(f"--out {out}: exists and is not a folder")
+    try:
+        path = write_report(runs, out, fmt)
+    except OSError as err:
+        raise _fail(f"--out {out}: cannot write the report ({err.strerror or err})") from None
+
+    console = Console(highlight=False)
+    for run in runs:
+        for note in run.notes:
+            console.print(f"[yellow]note:[/] {escape(note)}", soft_wrap=True)
+    title = "Bugs per oracle" + (f" (mean ± std over {len(runs)} runs)" if len(runs) > 1 else "")
+    console.print(_rich_table(title, list(COLUMNS), [r.cells() for r in oracle_rows(runs)]))
+    header, rows = rejection_table(runs)
+    if rows:
+        console.print(_rich_table("Guard rejections", header, rows))
+    header, rows = fuzzer_table(runs)
+    console.print(_rich_table("Fuzzer", header, rows))
+    console.print(f"report: {escape(str(path))}\nfigure: {escape(str(out / FIGURE_FILE))}")
+
+
+def replay(
+    bugs: Annotated[Path, typer.Argument(help="A campaign's bugs.jsonl (or its folder).")],
+    index: Annotated[
+        int | None, typer.Option("--index", help="0-based line of the bug in bugs.jsonl.")
+    ] = None,
+    bug_id: Annotated[
+        str | None,
+        typer.Option(
+            "--id", help="The bug's id (e.g. B000123), instead of or as a check on --index."
+        ),
+    ] = None,
+    render: Annotated[
+        Path | None,
+        typer.Option("--render", help="Write a PNG: the failing run above its witness run."),
+    ] = None,
+    trust_pickle: Annotated[bool, typer.Option("--trust-pickle", help=TRUST_PICKLE_HELP)] = False,
+) -> None:
+    """Re-run one recorded bug from its record and the campaign folder alone; exit 0 when
+    the verdict reproduces, 1 when it does not."""
+    from pifuzz_dsl.reports.bug_replay import (
+        ReplayUsageError,
+        bugs_file,
+        read_bug_records,
+        replay_bug,
+        select_record,
+    )
+
+    try:
+        path = bugs_file(bugs)
+        line, record = select_record(read_bug_records(path), path, index, bug_id)
+        opened = open_campaign(path.parent, trust_pickle=trust_pickle)
+        result = replay_bug(opened, record, line, for_picture=render is not None)
+    except (ReplayUsageError, LoadError) as err:
+        raise _fail(str(err)) from None
+
+    console = Console(highlight=False)
+    seed = record.get("seed")
+    header = (
+        f"bug {record.get('id', '?')} (line {line}): oracle {record['oracle']}, "
+        f"pool state {record.get('pool_index', '?')}"
+        + (f", seed {seed}" if seed is not None else "")
+    )
+    console.print(escape(header), soft_wrap=True)
+    for name, ok in result.result.checks:
+        console.print(("[green]✓[/] " if ok else "[red]✗[/] ") + escape(name), soft_wrap=True)
+    if render is not None:
+        _render(opened, result, render, console)
+    if result.reproduced:
+        console.print("[bold green]reproduced[/]")
+        return
+    console.print("[bold red]NOT reproduced[/]")
+    raise typer.Exit(EXIT_NOT_REPRODUCED)
+
+
+def _render(opened: OpenedCampaign, result: BugReplay, path: Path, console: Console) -> None:
+    from pifuzz_dsl.reports.replay_render import render_replay
+
+    if not result.rows:
+        console.print("[yellow]note:[/] this bug has no run to draw; no picture written")
+        return
+    record = result.record
+    title = f"{record.get('id', '?')} · {record['oracle']} · pool state {record.get('pool_index')}"
+    title += f" · seed {result.rows[0].seed}"
+    try:
+        replays = render_replay(opened.adapter, result.rows, path, title)
+    except OSError as err:
+        raise _fail(f"--render {path}: cannot write ({err.strerror or err})") from None
+    for row, rep in zip(result.rows, replays, strict=True):
+        if rep.outcome is not row.run.outcome:
+            got = rep.outcome.value if rep.outcome is not None else "unfinished"
+            console.print(
+                f"[yellow]note:[/] the step-by-step replay of the {row.role} run ended "
+                f"{got}, the rollout {row.run.outcome.value}",
+                soft_wrap=True,
+            )
+    console.print(f"picture: {escape(str(path))}", soft_wrap=True)
+
+
+def open_campaign(root: Path, *, trust_pickle: bool = False) -> OpenedCampaign:
+    """The campaign's adapter and policy (a seam: tests substitute their own domain)."""
+    from pifuzz_dsl.engine.loading import open_campaign as _open
+
+    return _open(root, trust_pickle=trust_pickle)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``report`` and ``replay`` to ``app``."""
+    app.command("report")(report)
+    app.command("replay")(replay)
