@@ -16,8 +16,13 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# Lint and compile every shipped spec, then fuzz the shipped Highway DQN for a minute.
 demo: $(STAMP)
-	$(BIN)/python -m pifuzz_dsl.cli.demo
+	$(BIN)/pifuzz lint --strict specs/*.relax
+	for spec in specs/*.relax; do $(BIN)/pifuzz compile $$spec -o build/$$(basename $$spec .relax).json || exit 1; done
+	rm -rf runs/demo
+	$(BIN)/pifuzz fuzz build/highway.json --out runs/demo --time-limit 60 --seed 0
+	$(BIN)/pifuzz report runs/demo
 
 test: $(STAMP)
 	$(BIN)/ruff check .

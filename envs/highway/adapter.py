@@ -43,7 +43,7 @@ from envs.highway.dynamics import (
     step_batch,
     step_scalar,
 )
-from envs.highway.observation import OBS_SIZE, observe, observe_batch
+from envs.highway.observation import AHEAD, BEHIND, OBS_SIZE, observe, observe_batch
 from envs.highway.render import render_state
 from envs.highway.schema import MAX_CARS, N_LANES, ROAD_LENGTH, SCHEMA
 from envs.highway.serialize import state_from_json, state_to_json
@@ -88,6 +88,23 @@ def _int_field(record: dict[str, Any], key: str, where: str) -> int:
 def _in_range(value: int, lo: int, hi: int, where: str) -> None:
     if not lo <= value <= hi:
         raise CandidateRejected(f"{where} = {value} is outside {lo}..{hi}")
+
+
+def diversity_vector(state: HighwayState) -> np.ndarray:
+    """``[lane, cell, speed, gap ahead and behind in lane 0, the same in lane 1]``.
+
+    Gaps count cells from the agent to the nearest car on the road, capped at the
+    observation window (``AHEAD`` ahead, ``BEHIND`` behind), so traffic the policy cannot
+    see does not make two states different. In cell units a DIV_THRESH of 3.6 means "about
+    four cells or one lane and a speed step apart"."""
+    gaps = [float(AHEAD), float(BEHIND)] * N_LANES
+    for _, lane, cell, _ in state.cars_on_road():
+        d = cell - state.ego_cell
+        if d >= 0:
+            gaps[2 * lane] = min(gaps[2 * lane], float(d))
+        else:
+            gaps[2 * lane + 1] = min(gaps[2 * lane + 1], float(-d))
+    return np.array([state.ego_lane, state.ego_cell, state.ego_speed, *gaps], dtype=np.float64)
 
 
 class HighwayAdapter(EnvAdapter):
@@ -146,8 +163,13 @@ class HighwayAdapter(EnvAdapter):
 
     # -- what the engine needs around it -------------------------------------------
     def state_vector(self, state: HighwayState) -> np.ndarray:
-        """The policy's observation (the paper's diversity space; DIV_THRESH 3.6)."""
-        return observe(state).astype(np.float64)
+        """Where the agent is and how close traffic is, in cells (see ``diversity_vector``).
+
+        Not the observation: its 62 one-hot occupancy entries make two states whose cars
+        sit one cell apart look as far apart as states with different traffic, and a
+        distance of 3.6 then needs thirteen differing entries, so almost every walk is
+        rejected as too close (measured: 717,665 trials for a pool of 20)."""
+        return diversity_vector(state)
 
     def to_view(self, state: HighwayState) -> View:
         return {

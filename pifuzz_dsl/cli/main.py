@@ -1,7 +1,7 @@
 """Entry point of the `pifuzz` command.
 
 Sub-commands live in one module per pipeline stage (``lang_commands``: lint, compile,
-fmt; ``engine_commands``: fuzz, report, replay); this module only assembles them and
+fmt; ``engine_commands``: fuzz; ``report_commands``: report, replay); this module only assembles them and
 turns a user's mistake into a one-line message with exit status 2 instead of a traceback.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import typer
 
-from pifuzz_dsl.cli import engine_commands, lang_commands
+from pifuzz_dsl.cli import engine_commands, lang_commands, report_commands
 
 app = typer.Typer(
     name="pifuzz",
@@ -29,6 +29,7 @@ app = typer.Typer(
 
 lang_commands.register(app)
 engine_commands.register(app)
+report_commands.register(app)
 
 
 def run() -> None:

@@ -113,10 +113,14 @@ def replay(
         Path | None,
         typer.Option("--render", help="Write a PNG: the failing run above its witness run."),
     ] = None,
+    replay_all: Annotated[
+        bool,
+        typer.Option("--all", help="Replay every record of bugs.jsonl and print a tally."),
+    ] = False,
     trust_pickle: Annotated[bool, typer.Option("--trust-pickle", help=TRUST_PICKLE_HELP)] = False,
 ) -> None:
-    """Re-run one recorded bug from its record and the campaign folder alone; exit 0 when
-    the verdict reproduces, 1 when it does not."""
+    """Re-run a recorded bug from its record and the campaign folder alone; exit 0 when
+    the verdict reproduces, 1 when it does not (with --all: when any does not)."""
     from pifuzz_dsl.reports.bug_replay import (
         ReplayUsageError,
         bugs_file,
@@ -125,6 +129,12 @@ def replay(
         select_record,
     )
 
+    if replay_all:
+        if index is not None or bug_id is not None or render is not None:
+            raise _fail("--all replays every record; it cannot be combined with "
+                        "--index, --id or --render")
+        _replay_every_record(bugs, trust_pickle)
+        return
     try:
         path = bugs_file(bugs)
         line, record = select_record(read_bug_records(path), path, index, bug_id)
@@ -150,6 +160,37 @@ def replay(
         return
     console.print("[bold red]NOT reproduced[/]")
     raise typer.Exit(EXIT_NOT_REPRODUCED)
+
+
+def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
+    """Replay each record in file order; a campaign's whole output checked in one go."""
+    from pifuzz_dsl.reports.bug_replay import (
+        ReplayUsageError,
+        bugs_file,
+        read_bug_records,
+        replay_bug,
+    )
+
+    try:
+        path = bugs_file(bugs)
+        records = read_bug_records(path)
+        opened = open_campaign(path.parent, trust_pickle=trust_pickle)
+    except (ReplayUsageError, LoadError) as err:
+        raise _fail(str(err)) from None
+    console = Console(highlight=False)
+    failed: list[str] = []
+    for line, record in enumerate(records):
+        try:
+            result = replay_bug(opened, record, line)
+        except ReplayUsageError as err:
+            raise _fail(str(err)) from None
+        if not result.reproduced:
+            failed.append(f"{record.get('id', '?')} (line {line}, {record.get('oracle')})")
+    console.print(f"{len(records) - len(failed)} of {len(records)} bug records reproduced")
+    for name in failed:
+        console.print(f"[bold red]NOT reproduced[/] {escape(name)}", soft_wrap=True)
+    if failed:
+        raise typer.Exit(EXIT_NOT_REPRODUCED)
 
 
 def _render(opened: OpenedCampaign, result: BugReplay, path: Path, console: Console) -> None:

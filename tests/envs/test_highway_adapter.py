@@ -21,6 +21,7 @@ from envs.highway.observation import (
     OBS_SIZE,
     SPEED_OFFSET,
     WINDOW,
+    observe,
 )
 from pifuzz_dsl.engine.adapter import (
     BatchedRollouts,
@@ -74,10 +75,9 @@ def test_implements_the_protocol() -> None:
 
 
 def test_observation_equals_the_state() -> None:
-    ad = HighwayAdapter()
     speeds_seen = set()
     for s in [*walked_states(200, seed=1), *(load(n) for n in fixture_names())]:
-        obs = ad.state_vector(s)
+        obs = observe(s)
         assert obs.shape == (OBS_SIZE,)
         occupied = {(ln, c) for _, ln, c, _ in s.cars_on_road()}
         for lane in range(2):
@@ -93,13 +93,22 @@ def test_observation_equals_the_state() -> None:
 
 
 def test_window_keeps_both_edge_columns() -> None:
-    ad = HighwayAdapter()
     c = 50
     s = make_state((1, c, 2), [(0, c - BEHIND, 5), (1, c + AHEAD, 1), (0, c - BEHIND - 1, 5),
                                (1, c + AHEAD + 1, 1)])
-    obs = ad.state_vector(s)
+    obs = observe(s)
     assert obs[0] == 1.0 and obs[WINDOW + WINDOW - 1] == 1.0
     assert obs[: 2 * WINDOW].sum() == 2  # the two cars just outside are not seen
+
+
+def test_diversity_vector_measures_gaps_in_cells() -> None:
+    ad = HighwayAdapter()
+    c = 50
+    s = make_state((1, c, 3), [(0, c + 7, 5), (0, c + 30, 5), (1, c - 4, 1), (1, c + 2, 1)])
+    # lane, cell, speed, then (ahead, behind) for lane 0 and lane 1; unseen traffic caps.
+    assert ad.state_vector(s).tolist() == [1, c, 3, 7, BEHIND, 2, 4]
+    empty = make_state((0, c, 2), [])
+    assert ad.state_vector(empty).tolist() == [0, c, 2, AHEAD, BEHIND, AHEAD, BEHIND]
 
 
 def test_json_round_trip_is_exact_and_validated() -> None:
