@@ -1,8 +1,9 @@
 """Entry point of the `pifuzz` command.
 
 Sub-commands live in one module per pipeline stage (``lang_commands``: lint, compile,
-fmt; ``engine_commands``: fuzz; ``report_commands``: report, replay); this module only assembles them and
-turns a user's mistake into a one-line message with exit status 2 instead of a traceback.
+fmt; ``engine_commands``: fuzz; ``report_commands``: report, replay); this module only
+assembles them and turns a user's mistake into a one-line message with exit status 2
+instead of a traceback.
 """
 
 from __future__ import annotations
