@@ -102,3 +102,18 @@ def test_every_bug_replays_in_a_fresh_process(campaign: Path) -> None:
     n = len(load_campaign(campaign)["bugs"])
     assert done.returncode == 0, done.stdout[-2000:]
     assert f"{n} of {n} bug records reproduced" in done.stdout
+
+
+def test_relations_hold_with_the_shipped_policy(tmp_path: Path) -> None:
+    """The shipped DQN wins 97 % of fresh episodes, so it takes a larger pool (the
+    fuzzer's walks reach harder states) before failures appear."""
+    out = tmp_path / "shipped"
+    done = pifuzz("fuzz", SPEC, "--pool-size", "300", "--seed", "0", "--quiet", "--out", out)
+    assert done.returncode == 0, done.stderr[-2000:]
+    bugs = load_campaign(out)["bugs"]
+    rule, basic = flagged(bugs, "ruleseedbug"), flagged(bugs, "mmseedbugbasic")
+    perfect_seed, failure = flagged(bugs, "perfectseedbug"), flagged(bugs, "failureseedbug")
+    assert rule <= basic <= perfect_seed <= failure
+    assert flagged(bugs, "mmbug") <= flagged(bugs, "perfectbug")
+    assert flagged(bugs, "mmseedbug2bug") <= basic & flagged(bugs, "mmbug")
+    assert len(failure) > len(perfect_seed) > 0
