@@ -1,0 +1,214 @@
+"""`pifuzz lint`, `pifuzz compile`, `pifuzz fmt` as a user (or CI) sees them.
+
+CI scripts rely on the exit status (0 clean, 1 findings, 2 usage error), so each is pinned
+here, together with the promise that a user's mistake gives a one-line message and not a
+traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner, Result
+
+from pifuzz_dsl.cli.main import app
+
+ROOT = Path(__file__).resolve().parents[2]
+HIGHWAY = ROOT / "specs" / "highway.relax"
+BROKEN = ROOT / "tests" / "fixtures" / "specs" / "broken"
+VALID = ROOT / "tests" / "fixtures" / "specs" / "valid"
+runner = CliRunner()
+
+
+def run(*args: str) -> Result:
+    return runner.invoke(app, list(args))
+
+
+def _no_traceback(r: Result) -> None:
+    assert "Traceback" not in r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
+
+
+def test_lint_clean_spec_exits_0() -> None:
+    r = run("lint", "--strict", str(HIGHWAY))
+    assert r.exit_code == 0, r.output
+    assert "All checks passed (1 file)." in r.output
+
+
+def test_lint_several_clean_specs() -> None:
+    specs = sorted(str(p) for p in (ROOT / "specs").glob("*.relax"))
+    r = run("lint", "--strict", *specs)
+    assert r.exit_code == 0, r.output
+    assert f"All checks passed ({len(specs)} files)." in r.output
+
+
+def test_lint_error_exits_1_with_code_and_position() -> None:
+    spec = BROKEN / "rlx201_unknown_name.relax"
+    r = run("lint", "--format", "concise", str(spec))
+    assert r.exit_code == 1
+    assert "rlx201_unknown_name.relax:9:35: RLX201 unknown name `agent`" in r.output
+    assert "Found 1 error and 0 warnings in 1 file." in r.output
+    _no_traceback(r)
+
+
+def test_lint_full_format_shows_caret_and_help() -> None:
+    r = run("lint", str(BROKEN / "rlx201_unknown_name.relax"))
+    assert r.exit_code == 1
+    assert "error[RLX201]: unknown name `agent`" in r.output
+    caret = next(line for line in r.output.splitlines() if "^" in line)
+    assert caret.endswith("^" * len("agent"))
+    assert "= help: known here: c, cars, ego" in r.output
+
+
+def test_lint_warning_exits_0_unless_strict() -> None:
+    spec = str(BROKEN / "rlx501_unrelax_without_guard.relax")
+    lenient = run("lint", spec)
+    assert lenient.exit_code == 0, lenient.output
+    assert "RLX501" in lenient.output
+    strict = run("lint", "--strict", spec)
+    assert strict.exit_code == 1
+
+
+@pytest.mark.parametrize("fmt", ["json", "sarif"])
+def test_lint_machine_formats_parse(fmt: str) -> None:
+    r = run("lint", "--format", fmt, str(BROKEN / "rlx605_setting_wrong_type.relax"))
+    assert r.exit_code == 1
+    data = json.loads(r.output)
+    if fmt == "json":
+        assert [d["code"] for d in data] == ["RLX605", "RLX605"]
+    else:
+        assert [x["ruleId"] for x in data["runs"][0]["results"]] == ["RLX605", "RLX605"]
+
+
+def test_lint_json_of_clean_spec_is_an_empty_list() -> None:
+    r = run("lint", "--format", "json", str(HIGHWAY))
+    assert r.exit_code == 0
+    assert json.loads(r.output) == []
+
+
+def test_lint_github_format() -> None:
+    r = run("lint", "--format", "github", str(BROKEN / "rlx201_unknown_name.relax"))
+    assert r.exit_code == 1
+    assert "::error file=" in r.output and "line=9,col=35,title=RLX201::" in r.output
+
+
+def test_lint_missing_file_exits_2_with_message(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.relax"
+    r = run("lint", str(missing))
+    assert r.exit_code == 2
+    assert "no such file" in r.output
+    _no_traceback(r)
+
+
+def test_lint_directory_exits_2(tmp_path: Path) -> None:
+    r = run("lint", str(tmp_path))
+    assert r.exit_code == 2
+    assert "not a file" in r.output
+    _no_traceback(r)
+
+
+@pytest.mark.parametrize("command", ["lint", "compile", "fmt"])
+def test_unknown_format_exits_2(command: str) -> None:
+    r = run(command, "--format", "yaml", str(HIGHWAY))
+    assert r.exit_code == 2
+    assert "unknown format 'yaml'" in r.output
+    _no_traceback(r)
+
+
+def test_unknown_option_exits_2() -> None:
+    r = run("lint", "--no-such-option", str(HIGHWAY))
+    assert r.exit_code == 2
+    _no_traceback(r)
+
+
+def test_compile_writes_ir_and_prints_summary(tmp_path: Path) -> None:
+    out = tmp_path / "deep" / "highway.json"
+    r = run("compile", str(HIGHWAY), "-o", str(out))
+    assert r.exit_code == 0, r.output
+    ir = json.loads(out.read_text(encoding="utf-8"))
+    assert ir["domain"] == "highway"
+    assert [o["name"] for o in ir["operators"]] == ["remove_car_ahead", "add_car_ahead"]
+    summary = r.output.strip().splitlines()[-1]
+    assert summary.startswith("compiled ")
+    assert "domain highway, 1 relax, 1 unrelax (remove_car_ahead, add_car_ahead)" in summary
+    assert f"schema {ir['schema_version']}" in summary
+    assert f"ir {ir['ir_hash'][:12]}" in summary
+
+
+def test_compile_is_byte_identical_across_runs(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    assert run("compile", str(HIGHWAY), "-o", str(a)).exit_code == 0
+    assert run("compile", str(HIGHWAY), "-o", str(b)).exit_code == 0
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_compile_error_exits_1_and_writes_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "ir.json"
+    r = run("compile", str(BROKEN / "rlx401_wrong_direction.relax"), "-o", str(out))
+    assert r.exit_code == 1
+    assert "RLX401" in r.output
+    assert "not compiled (2 errors, 1 warning)" in r.output
+    assert not out.exists()
+    _no_traceback(r)
+
+
+def test_compile_with_warnings_still_writes(tmp_path: Path) -> None:
+    out = tmp_path / "ir.json"
+    r = run("compile", str(BROKEN / "rlx501_unrelax_without_guard.relax"), "-o", str(out))
+    assert r.exit_code == 0, r.output
+    assert "RLX501" in r.output
+    assert out.exists()
+
+
+def test_compile_missing_file_exits_2(tmp_path: Path) -> None:
+    r = run("compile", str(tmp_path / "missing.relax"), "-o", str(tmp_path / "x.json"))
+    assert r.exit_code == 2
+    assert "no such file" in r.output
+    _no_traceback(r)
+
+
+def test_compile_unwritable_output_exits_2(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = run("compile", str(HIGHWAY), "-o", str(blocker / "ir.json"))
+    assert r.exit_code == 2
+    assert "cannot write" in r.output
+    _no_traceback(r)
+
+
+def test_fmt_check_then_fmt(tmp_path: Path) -> None:
+    spec = tmp_path / "compact.relax"
+    shutil.copy(VALID / "lunar_lander_compact.relax", spec)
+    before = spec.read_text(encoding="utf-8")
+    check = run("fmt", "--check", str(spec))
+    assert check.exit_code == 1
+    assert "would reformat" in check.output
+    assert spec.read_text(encoding="utf-8") == before, "--check must not write"
+    fix = run("fmt", str(spec))
+    assert fix.exit_code == 0, fix.output
+    assert "reformatted" in fix.output
+    assert spec.read_text(encoding="utf-8") != before
+    again = run("fmt", "--check", str(spec))
+    assert again.exit_code == 0, again.output
+    assert "1 file already formatted" in again.output
+    assert run("lint", "--strict", str(spec)).exit_code == 0
+
+
+def test_fmt_on_syntax_error_exits_1_and_keeps_file(tmp_path: Path) -> None:
+    spec = tmp_path / "bad.relax"
+    shutil.copy(BROKEN / "rlx101_unexpected_token.relax", spec)
+    before = spec.read_bytes()
+    r = run("fmt", str(spec))
+    assert r.exit_code == 1
+    assert "RLX101" in r.output
+    assert spec.read_bytes() == before
+    _no_traceback(r)
+
+
+def test_fmt_missing_file_exits_2(tmp_path: Path) -> None:
+    r = run("fmt", "--check", str(tmp_path / "missing.relax"))
+    assert r.exit_code == 2
+    assert "no such file" in r.output

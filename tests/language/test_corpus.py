@@ -1,0 +1,168 @@
+"""The spec corpus: every broken file reports its code, every valid file compiles cleanly.
+
+The broken corpus has one file per diagnostic code (the code is the file name's prefix),
+so a regression that silences a check, or moves a diagnostic off its construct, shows up
+here. ``.expected`` files pin the complete set of ``line:col CODE`` of a broken file,
+positions verified by hand against the source. The valid corpus plus the shipped specs
+must compile without errors, deterministically, and every diagnostics renderer must
+produce well-formed output for them.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from pifuzz_dsl.compiler.compile import CompileResult, canonical_json, compile_path
+from pifuzz_dsl.language.diagnostics import CODES, FORMATS, Diagnostic, render
+
+ROOT = Path(__file__).resolve().parents[2]
+BROKEN_DIR = ROOT / "tests" / "fixtures" / "specs" / "broken"
+VALID_DIR = ROOT / "tests" / "fixtures" / "specs" / "valid"
+SHIPPED = sorted((ROOT / "specs").glob("*.relax"))
+BROKEN = sorted(BROKEN_DIR.glob("*.relax"))
+VALID = sorted(VALID_DIR.glob("*.relax"))
+EXPECTED = sorted(BROKEN_DIR.glob("*.expected"))
+_CODE_PREFIX = re.compile(r"^(rlx\d{3})_", re.IGNORECASE)
+
+
+def _ids(paths: list[Path]) -> list[str]:
+    return [p.stem for p in paths]
+
+
+def _compile(path: Path) -> CompileResult:
+    """Compile with a display name relative to the repo, independent of the cwd."""
+    return compile_path(path, display=path.relative_to(ROOT).as_posix())
+
+
+def _code_of(path: Path) -> str:
+    m = _CODE_PREFIX.match(path.name)
+    assert m, f"{path.name}: a broken file's name must start with its code, e.g. rlx101_"
+    return m.group(1).upper()
+
+
+def _positions(diags: list[Diagnostic]) -> set[str]:
+    return {f"{d.line}:{d.column} {d.code}" for d in diags}
+
+
+def test_corpora_are_not_empty() -> None:
+    """Guards the parametrised tests below against silently running over nothing."""
+    assert len(BROKEN) >= 40
+    assert 4 <= len(VALID) <= 6
+    assert len(SHIPPED) >= 4
+    assert len(EXPECTED) >= 11
+
+
+def test_every_code_has_a_broken_file() -> None:
+    """A code nobody can trigger from a file is either dead or untested."""
+    covered = {_code_of(p) for p in BROKEN}
+    assert covered == set(CODES), sorted(set(CODES) ^ covered)
+
+
+@pytest.mark.parametrize("path", BROKEN, ids=_ids(BROKEN))
+def test_broken_file_reports_its_code(path: Path) -> None:
+    code = _code_of(path)
+    diags = _compile(path).bag.sorted()
+    hits = [d for d in diags if d.code == code]
+    assert hits, f"{path.name}: expected {code}, got {sorted(_positions(diags))}"
+    n_lines = len(path.read_bytes().splitlines())
+    for d in diags:
+        assert re.fullmatch(r"RLX\d{3}", d.code)
+        assert d.code in CODES
+        assert d.severity in ("error", "warning")
+        assert d.line >= 1 and d.column >= 1
+        assert d.line <= n_lines + 1
+        assert d.file == path.relative_to(ROOT).as_posix()
+
+
+@pytest.mark.parametrize("path", BROKEN, ids=_ids(BROKEN))
+def test_broken_file_severity_matches_compile_outcome(path: Path) -> None:
+    """An error must block the IR; a file with warnings only must still compile."""
+    r = _compile(path)
+    assert r.ok == (not r.bag.has_errors)
+    if r.ok:
+        assert r.bag.items, f"{path.name} compiled without any diagnostic"
+
+
+@pytest.mark.parametrize("expected", EXPECTED, ids=_ids(EXPECTED))
+def test_expected_positions_match_exactly(expected: Path) -> None:
+    spec = expected.with_suffix(".relax")
+    assert spec.exists(), f"{expected.name} has no .relax next to it"
+    want = {line.strip() for line in expected.read_text().splitlines() if line.strip()}
+    assert want, f"{expected.name} is empty"
+    got = _positions(_compile(spec).bag.sorted())
+    assert got == want
+
+
+@pytest.mark.parametrize("path", VALID + SHIPPED, ids=_ids(VALID) + _ids(SHIPPED))
+def test_valid_file_compiles_without_errors(path: Path) -> None:
+    r = _compile(path)
+    errors = [d for d in r.bag.sorted() if d.severity == "error"]
+    assert not errors, render(errors, "concise")
+    assert r.ir is not None
+    assert r.ir["operators"], "a valid spec has at least one operation"
+
+
+@pytest.mark.parametrize("path", VALID + SHIPPED, ids=_ids(VALID) + _ids(SHIPPED))
+def test_valid_and_shipped_specs_are_strict_clean(path: Path) -> None:
+    """`lint --strict` on these files must pass: no warnings either."""
+    diags = _compile(path).bag.sorted()
+    assert not diags, render(diags, "concise")
+
+
+@pytest.mark.parametrize("path", VALID + SHIPPED, ids=_ids(VALID) + _ids(SHIPPED))
+def test_compiling_twice_gives_identical_ir(path: Path) -> None:
+    first, second = _compile(path), _compile(path)
+    assert first.ir is not None and second.ir is not None
+    a, b = canonical_json(first.ir), canonical_json(second.ir)
+    assert a.encode("utf-8") == b.encode("utf-8")
+    assert first.ir["ir_hash"] == second.ir["ir_hash"]
+    assert json.loads(a) == first.ir  # the canonical form is lossless
+
+
+def _render_all(diags: list[Diagnostic], sources: dict[str, str]) -> dict[str, str]:
+    return {fmt: render(diags, fmt, sources) for fmt in FORMATS}
+
+
+def _check_renderings(diags: list[Diagnostic], sources: dict[str, str]) -> None:
+    out = _render_all(diags, sources)
+    parsed = json.loads(out["json"])
+    assert isinstance(parsed, list) and len(parsed) == len(diags)
+    assert [(p["code"], p["line"], p["column"]) for p in parsed] == [
+        (d.code, d.line, d.column) for d in diags
+    ]
+    sarif = json.loads(out["sarif"])
+    assert sarif["version"] == "2.1.0"
+    assert len(sarif["runs"]) == 1
+    results = sarif["runs"][0]["results"]
+    assert [r["ruleId"] for r in results] == [d.code for d in diags]
+    rules = {r["id"] for r in sarif["runs"][0]["tool"]["driver"]["rules"]}
+    assert rules == {d.code for d in diags}
+    for d in diags:
+        assert f"{d.file}:{d.line}:{d.column}: {d.code}" in out["concise"]
+        assert f"{d.severity}[{d.code}]" in out["full"]
+        assert f"line={d.line},col={d.column},title={d.code}" in out["github"]
+
+
+@pytest.mark.parametrize("path", VALID + SHIPPED, ids=_ids(VALID) + _ids(SHIPPED))
+def test_every_format_renders_for_valid_specs(path: Path) -> None:
+    r = _compile(path)
+    _check_renderings(r.bag.sorted(), {r.file: r.text or ""})
+
+
+@pytest.mark.parametrize("path", BROKEN, ids=_ids(BROKEN))
+def test_every_format_renders_for_broken_specs(path: Path) -> None:
+    r = _compile(path)
+    diags = r.bag.sorted()
+    _check_renderings(diags, {r.file: r.text or ""})
+    if r.text is not None:
+        # the caret frame points at the reported column of the reported line
+        full = render(diags[:1], "full", {r.file: r.text})
+        d = diags[0]
+        if d.line <= len(r.text.splitlines()):
+            caret = next(ln for ln in full.splitlines() if ln.strip().startswith("|")
+                         and "^" in ln)
+            assert caret.index("^") - caret.index("|") - 2 == d.column - 1
