@@ -33,7 +33,7 @@ def test_binding_and_settings(highway):
     assert highway.env_id == "pifuzz/Highway-v0"
     assert highway.adapter == "envs.highway.adapter:HighwayAdapter"
     assert highway.adapter_kwargs == {}
-    assert highway.policy == "policies/highway.zip"
+    assert highway.policy == "policies/highway_dqn.zip"
     s = highway.settings
     assert (s.inc_prob, s.pol_prob, s.div_thresh, s.walk_length) == (0.8, 0.2, 3.6, 3)
     assert (s.oracle_budget, s.phi_seeds, s.truncation, s.max_steps) == (500, 30, "failure", None)
