@@ -610,7 +610,8 @@ class OpChecker:
             for side, out in (("lo", result.lo < dom.lo), ("hi", result.hi > dom.hi)):
                 if not out:
                     continue
-                if any(f.key == key and f.side == side for f in facts):
+                # statements run in order, so only a guard after the effect sees its result
+                if any(f.key == key and f.side == side and _after(f.pos, pos) for f in facts):
                     continue
                 bound = dom.lo if side == "lo" else dom.hi
                 self.err("RLX302", f"`{key}` can reach {result.text()}, beyond its declared "
@@ -930,6 +931,13 @@ class OpChecker:
         return TI(BoolType()), {"k": "quant", "q": q.quantifier, "var": q.var,
                                 "index": q.index_var, "coll": coll_ir, "where": where_ir,
                                 "body": body_ir}
+
+
+def _after(guard: ast.Pos | None, effect: ast.Pos | None) -> bool:
+    """Whether a guard at ``guard`` runs after the effect at ``effect`` (unknown: yes)."""
+    if guard is None or effect is None:
+        return True
+    return (guard.line, guard.column) > (effect.line, effect.column)
 
 
 def _effect_exprs(e: Any) -> list[Any]:

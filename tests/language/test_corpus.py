@@ -166,3 +166,89 @@ def test_every_format_renders_for_broken_specs(path: Path) -> None:
             caret = next(ln for ln in full.splitlines() if ln.strip().startswith("|")
                          and "^" in ln)
             assert caret.index("^") - caret.index("|") - 2 == d.column - 1
+
+
+# ---- fixed counterparts: every broken file has a minimal fix next to it ----------------------
+
+FIXED_DIR = ROOT / "tests" / "fixtures" / "specs" / "fixed"
+MAX_CHANGED_LINES = 6
+
+
+def _changed_line_count(a: Path, b: Path) -> int:
+    import difflib
+
+    old = a.read_bytes().decode("utf-8", errors="backslashreplace").splitlines()
+    new = b.read_bytes().decode("utf-8", errors="backslashreplace").splitlines()
+    return sum(1 for ln in difflib.unified_diff(old, new, lineterm="", n=0)
+               if ln[:1] in "+-" and not ln.startswith(("+++", "---")))
+
+
+@pytest.mark.parametrize("path", BROKEN, ids=_ids(BROKEN))
+def test_broken_file_has_a_minimal_fixed_counterpart(path: Path) -> None:
+    """The pair teaches the fix: same name under fixed/, the code gone, no errors, small diff."""
+    fixed = FIXED_DIR / path.name
+    assert fixed.exists(), f"{path.name} has no fixed counterpart in {FIXED_DIR.name}/"
+    code = _code_of(path)
+    diags = _compile(fixed).bag.sorted()
+    assert not [d for d in diags if d.code == code], render(diags, "concise")
+    errors = [d for d in diags if d.severity == "error"]
+    assert not errors, render(errors, "concise")
+    n = _changed_line_count(path, fixed)
+    assert 1 <= n <= MAX_CHANGED_LINES, f"{path.name}: {n} changed lines"
+
+
+def test_every_fixed_file_has_a_broken_original() -> None:
+    stray = sorted(p.name for p in FIXED_DIR.glob("*.relax")
+                   if not (BROKEN_DIR / p.name).exists())
+    assert not stray
+
+
+def test_diagnostics_table_in_the_docs_is_up_to_date() -> None:
+    """docs/language.md's table is generated from the pairs; regenerate and compare."""
+    import importlib.util
+
+    script = ROOT / "docs" / "gen_diagnostics_table.py"
+    spec = importlib.util.spec_from_file_location("gen_diagnostics_table", script)
+    assert spec is not None and spec.loader is not None
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    text = (ROOT / "docs" / "language.md").read_text(encoding="utf-8")
+    assert gen.update(text) == text, "run: python docs/gen_diagnostics_table.py"
+    for code in CODES:
+        assert f"| {code} |" in text
+
+
+def test_guards_run_in_statement_order() -> None:
+    """A guard before an effect sees the old state, so it does not bound the effect's result
+    (why the checker counts only later guards for RLX302): moved before the effect, the
+    clearance guard passes on the old heights and lets a too-high surface through."""
+    import copy
+
+    import numpy as np
+
+    from pifuzz_dsl.compiler.runtime import Applied, Rejected, load_ir
+
+    ir = _compile(FIXED_DIR / "rlx302_guard_before_effect.relax").ir
+    assert ir is not None
+    moved = copy.deepcopy(ir)
+    op = next(o for o in moved["operators"] if o["name"] == "raise_surface")
+    assert [s["k"] for s in op["body"]] == ["param", "for", "require"]
+    op["body"] = [op["body"][0], op["body"][2], op["body"][1]]
+    y = 2.3  # clearance: every height must stay <= y - 2.0 = 0.3
+    view = {"lander": {"x": 10.0, "y": y},
+            "terrain": [{"x": 2.0 * i, "height": 0.1} for i in range(11)]}
+    after = next(o for o in load_ir(ir).unrelaxations if o.name == "raise_surface")
+    before = next(o for o in load_ir(moved, verify_hash=False).unrelaxations
+                  if o.name == "raise_surface")
+    rejected = 0
+    for seed in range(20):
+        a = after.apply(view, np.random.default_rng(seed))
+        b = before.apply(view, np.random.default_rng(seed))
+        if isinstance(a, Rejected):
+            rejected += 1
+            assert a.kind == "guard"  # the guard saw the raised heights
+            assert isinstance(b, Applied)  # the earlier guard saw only the old ones
+            assert max(t["height"] for t in b.view["terrain"]) > y - 2.0
+        else:
+            assert isinstance(b, Applied) and b.view == a.view
+    assert rejected > 0
