@@ -252,3 +252,20 @@ def test_guards_run_in_statement_order() -> None:
         else:
             assert isinstance(b, Applied) and b.view == a.view
     assert rejected > 0
+
+
+def _pinned_positions() -> dict[str, str]:
+    text = (BROKEN_DIR / "POSITIONS").read_text(encoding="utf-8")
+    rows = [line.split() for line in text.splitlines() if line and not line.startswith("#")]
+    return {name: f"{pos} {code}" for name, pos, code in rows}
+
+
+def test_every_broken_file_has_a_pinned_position() -> None:
+    assert set(_pinned_positions()) == {p.name for p in BROKEN}
+
+
+@pytest.mark.parametrize("path", BROKEN, ids=_ids(BROKEN))
+def test_own_code_is_reported_at_its_pinned_position(path: Path) -> None:
+    code = _code_of(path)
+    first = next(d for d in _compile(path).bag.sorted() if d.code == code)
+    assert f"{first.line}:{first.column} {first.code}" == _pinned_positions()[path.name]
