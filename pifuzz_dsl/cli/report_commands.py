@@ -65,7 +65,13 @@ def report(
     (the paper's Figure 3)."""
     from pifuzz_dsl.reports.report import FIGURE_FILE, write_report
     from pifuzz_dsl.reports.runs import ReportError, read_run
-    from pifuzz_dsl.reports.table import COLUMNS, fuzzer_table, oracle_rows, rejection_table
+    from pifuzz_dsl.reports.table import (
+        COLUMNS,
+        fuzzer_table,
+        ground_truth_table,
+        oracle_rows,
+        rejection_table,
+    )
 
     if fmt not in ("md", "html"):
         raise _fail(f"--format {fmt!r}: choose md or html")
@@ -90,6 +96,9 @@ def report(
             console.print(f"[yellow]note:[/] {escape(note)}", soft_wrap=True)
     title = "Bugs per oracle" + (f" (mean ± std over {len(runs)} runs)" if len(runs) > 1 else "")
     console.print(_rich_table(title, list(COLUMNS), [r.cells() for r in oracle_rows(runs)]))
+    header, rows = ground_truth_table(runs)
+    if rows:
+        console.print(_rich_table("Against the perfect oracles", header, rows))
     header, rows = rejection_table(runs)
     if rows:
         console.print(_rich_table("Guard rejections", header, rows))

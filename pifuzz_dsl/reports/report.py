@@ -18,7 +18,13 @@ from typing import Any
 from pifuzz_dsl.engine.store import BUGS_FILE
 from pifuzz_dsl.reports.figure import common_grid_size, plot_bugs_vs_pool
 from pifuzz_dsl.reports.runs import CampaignRun, oracle_order
-from pifuzz_dsl.reports.table import COLUMNS, fuzzer_table, oracle_rows, rejection_table
+from pifuzz_dsl.reports.table import (
+    COLUMNS,
+    fuzzer_table,
+    ground_truth_table,
+    oracle_rows,
+    rejection_table,
+)
 
 FIGURE_FILE = "bugs_vs_pool.png"
 TOP_BUGS = 10
@@ -228,6 +234,16 @@ def build_report(runs: list[CampaignRun], figure_name: str = FIGURE_FILE) -> lis
     )
     blocks.append(Image(figure_name, "unique bugs against pool size per oracle"))
     blocks.append(Paragraph(caption))
+    header, rows = ground_truth_table(runs)
+    if rows:
+        blocks.append(Heading("Against the perfect oracles"))
+        blocks.append(Paragraph(
+            "Flagged pool states confirmed by the exhaustive search of the same kind: "
+            "precision is the confirmed share of what the oracle flagged (for "
+            "FailureSeedBug, the share of failures that were avoidable), recall the share "
+            "of the perfect oracle's states the oracle found."
+        ))
+        blocks.append(Table(header, rows))
     blocks.append(Heading("Guard rejections"))
     header, rows = rejection_table(runs)
     if rows:

@@ -143,3 +143,51 @@ def fuzzer_table(runs: list[CampaignRun]) -> tuple[list[str], list[list[str]]]:
             cells.append("—" if value is None else str(value))
         rows.append(cells)
     return header, rows
+
+
+# Each oracle that flags pool states, and the perfect oracle that is its ground truth:
+# a seed-bug claims "avoidable under this seed", a state bug "avoidable in probability".
+GROUND_TRUTH = {
+    "failureseedbug": "perfectseedbug",
+    "ruleseedbug": "perfectseedbug",
+    "mmseedbugbasic": "perfectseedbug",
+    "mmseedbug2bug": "perfectseedbug",
+    "mmbug": "perfectbug",
+}
+
+
+def _flagged(run: CampaignRun, oracle: str) -> set[int]:
+    return {int(b["pool_index"]) for b in run.bugs if b["oracle"] == oracle}
+
+
+def ground_truth_table(runs: list[CampaignRun]) -> tuple[list[str], list[list[str]]]:
+    """Precision and recall of each oracle against the perfect oracle of its kind, over
+    the same pool states. Only runs that ran both oracles count; MMSeedBugExt is left out
+    because its bugs are relaxed states the perfect oracles never judged.
+
+    Columns: flagged states, confirmed ones (flagged by the perfect oracle too),
+    precision (confirmed / flagged; for FailureSeedBug the share of failures that were
+    avoidable), the perfect oracle's states ("truth") and recall (confirmed / truth).
+    Counts are summed over runs."""
+    header = ["oracle", "truth from", "flagged", "conf.", "prec.", "truth", "recall"]
+    rows = []
+    for oracle, truth in GROUND_TRUTH.items():
+        both = [run for run in runs if oracle in run.oracles and truth in run.oracles]
+        if not both:
+            continue
+        flagged = confirmed = true_states = 0
+        for run in both:
+            mine, real = _flagged(run, oracle), _flagged(run, truth)
+            flagged += len(mine)
+            confirmed += len(mine & real)
+            true_states += len(real)
+        rows.append([
+            oracle,
+            truth,
+            str(flagged),
+            str(confirmed),
+            f"{confirmed / flagged:.2f}" if flagged else "—",
+            str(true_states),
+            f"{confirmed / true_states:.2f}" if true_states else "—",
+        ])
+    return header, rows

@@ -4,7 +4,12 @@ import numpy as np
 
 from pifuzz_dsl.engine.oracles import ORACLE_NAMES
 from pifuzz_dsl.reports.runs import read_run
-from pifuzz_dsl.reports.table import fuzzer_table, oracle_rows, rejection_table
+from pifuzz_dsl.reports.table import (
+    fuzzer_table,
+    ground_truth_table,
+    oracle_rows,
+    rejection_table,
+)
 from tests.reports.toy_helpers import FIXTURES
 
 
@@ -53,3 +58,25 @@ def test_rejections_and_fuzzer_stats_come_from_the_summary():
     stats = {r[0]: r[1:] for r in rows}
     assert stats["too close (DIV_THRESH)"] == ["3", "—"]
     assert stats["rollouts per s"] == ["400.0", "—"]
+
+
+def test_ground_truth_table_counts_confirmed_states(toy_dir):
+    bugs = [json.loads(line) for line in (toy_dir / "bugs.jsonl").read_text().splitlines()]
+
+    def states(oracle):
+        return {b["pool_index"] for b in bugs if b["oracle"] == oracle}
+
+    header, rows = ground_truth_table([read_run(toy_dir)])
+    by_oracle = {row[0]: dict(zip(header, row, strict=True)) for row in rows}
+    assert "mmseedbugext" not in by_oracle  # its bugs are states the perfect oracles never saw
+    for oracle, truth in (("failureseedbug", "perfectseedbug"), ("mmseedbugbasic",
+                                                                 "perfectseedbug"),
+                          ("mmbug", "perfectbug")):
+        row = by_oracle[oracle]
+        confirmed = states(oracle) & states(truth)
+        assert row["truth from"] == truth
+        assert (row["flagged"], row["conf."], row["truth"]) == (
+            str(len(states(oracle))), str(len(confirmed)), str(len(states(truth))))
+        assert float(row["recall"]) == round(len(confirmed) / len(states(truth)), 2)
+    # The toy policy's failures are not all avoidable: FailureSeedBug is imprecise.
+    assert float(by_oracle["failureseedbug"]["prec."]) < 1.0
