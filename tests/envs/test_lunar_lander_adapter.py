@@ -1,0 +1,259 @@
+"""LunarLander adapter: exact restore, terrain edits, rejections, JSON, outcomes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium.envs.box2d.lunar_lander import heuristic
+
+from envs.lunar_lander.adapter import PAD_FACTOR, LanderState, LunarLanderAdapter
+from envs.lunar_lander.schema import CHUNKS, HELIPAD_CHUNKS, SCHEMA
+from pifuzz_dsl.engine.adapter import CandidateRejected, Outcome
+
+FIXTURES = json.loads(
+    (Path(__file__).parent / "fixtures" / "lunar_lander_states.json").read_text()
+)["states"]
+
+
+@pytest.fixture(scope="module")
+def adapter() -> LunarLanderAdapter:
+    return LunarLanderAdapter()
+
+
+def load(adapter: LunarLanderAdapter, name: str) -> LanderState:
+    return adapter.state_from_json(FIXTURES[name]["state"])
+
+
+def heuristic_run(adapter: LunarLanderAdapter, state: LanderState, seed: int, limit: int = 1000):
+    """Observations, rewards and outcome of gymnasium's heuristic pilot from ``state``."""
+    adapter.set_state(state)
+    adapter.set_seed(seed)
+    observations, rewards, outcome = [adapter.observe()], [], None
+    while outcome is None and len(rewards) < limit:
+        result = adapter.step(heuristic(adapter._env, adapter.observe()))
+        observations.append(result.observation)
+        rewards.append(result.reward)
+        outcome = result.outcome
+    return np.array(observations), rewards, outcome
+
+
+@pytest.mark.parametrize("name", sorted(FIXTURES))
+def test_replay_matches_recorded_observation(adapter: LunarLanderAdapter, name: str) -> None:
+    state = load(adapter, name)
+    adapter.set_state(state)
+    assert adapter.observe().tolist() == FIXTURES[name]["observation"]
+    assert adapter.state_vector(state).tolist() == FIXTURES[name]["observation"]
+
+
+def test_same_state_and_seed_give_identical_runs(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "in_flight")
+    obs_a, rew_a, out_a = heuristic_run(adapter, state, seed=11)
+    obs_b, rew_b, out_b = heuristic_run(adapter, state, seed=11)
+    assert np.array_equal(obs_a, obs_b)
+    assert rew_a == rew_b
+    assert out_a is out_b is Outcome.SUCCESS
+
+
+def test_seed_drives_engine_dispersion(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "in_flight")
+    obs_a, _, _ = heuristic_run(adapter, state, seed=11, limit=40)
+    obs_b, _, _ = heuristic_run(adapter, state, seed=12, limit=40)
+    assert not np.array_equal(obs_a, obs_b)
+
+
+def test_get_state_resumes_the_same_run(adapter: LunarLanderAdapter) -> None:
+    start = load(adapter, "in_flight")
+    full, _, _ = heuristic_run(adapter, start, seed=5, limit=60)
+    heuristic_run(adapter, start, seed=5, limit=25)
+    middle = adapter.get_state()
+    assert len(middle.actions) == len(start.actions) + 25
+    adapter.set_state(middle)
+    assert np.array_equal(adapter.observe(), full[25])
+    continued = [adapter.observe()]
+    for _ in range(35):
+        continued.append(adapter.step(heuristic(adapter._env, adapter.observe())).observation)
+    assert np.array_equal(np.array(continued), full[25:])
+
+
+def test_restore_is_identical_in_a_fresh_process(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "in_flight")
+    obs, _, _ = heuristic_run(adapter, state, seed=3, limit=50)
+    heuristic_run(adapter, state, seed=3, limit=50)
+    recipe = json.dumps(adapter.state_to_json(adapter.get_state()))
+    code = (
+        "import json,sys\n"
+        "from envs.lunar_lander.adapter import LunarLanderAdapter\n"
+        "a = LunarLanderAdapter(); s = a.state_from_json(json.loads(sys.argv[1]))\n"
+        "a.set_state(s); print(json.dumps(a.observe().tolist()))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, recipe], capture_output=True, text=True, check=True
+    )
+    assert json.loads(out.stdout) == obs[-1].tolist()
+
+
+def test_view_matches_schema_and_state(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "in_flight")
+    view = adapter.to_view(state)
+    assert set(view) == set(SCHEMA.variables)
+    assert len(view["terrain"]) == CHUNKS
+    for i in HELIPAD_CHUNKS:
+        assert view["terrain"][i]["height"] == pytest.approx(PAD_FACTOR * view["helipad_y"])
+    obs = adapter.state_vector(state)
+    # The observation is the state, in normalised units (gymnasium's conversion).
+    assert obs[0] == pytest.approx((view["lander"]["x"] - 10.0) / 10.0, abs=1e-6)
+    assert obs[1] == pytest.approx(
+        (view["lander"]["y"] - (view["helipad_y"] + 18 / 30)) / (400 / 30 / 2), abs=1e-6
+    )
+    assert obs[4] == pytest.approx(view["lander"]["angle"], abs=1e-6)
+
+
+def test_terrain_edit_changes_only_the_terrain(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "in_flight")
+    view = adapter.to_view(state)
+    view["terrain"][0]["height"] -= 0.5
+    view["terrain"][10]["height"] += 0.25
+    edited = adapter.from_view(state, view)
+    new_view = adapter.to_view(edited)
+    old_view = adapter.to_view(state)
+    assert new_view["lander"] == old_view["lander"]
+    assert new_view["helipad_y"] == old_view["helipad_y"]
+    assert [t["height"] for t in new_view["terrain"]] == [t["height"] for t in view["terrain"]]
+    assert np.array_equal(adapter.state_vector(edited), adapter.state_vector(state))
+    assert edited.actions == state.actions and edited.reseeds == state.reseeds
+
+
+def test_lowering_the_pad_moves_helipad_and_observation(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "in_flight")
+    view = adapter.to_view(state)
+    for t in view["terrain"]:
+        t["height"] -= 0.3
+    edited = adapter.from_view(state, view)
+    new_view = adapter.to_view(edited)
+    assert new_view["helipad_y"] == pytest.approx(view["helipad_y"] - 0.3 / PAD_FACTOR)
+    assert new_view["lander"] == view["lander"]
+    dy = adapter.state_vector(edited)[1] - adapter.state_vector(state)[1]
+    assert dy == pytest.approx((0.3 / PAD_FACTOR) / (400 / 30 / 2), abs=1e-6)
+
+
+def test_edit_the_lander_touched_is_rejected(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "touched_down")
+    view = adapter.to_view(state)
+    assert view["lander"]["left_leg_contact"] or view["lander"]["right_leg_contact"]
+    assert 8.0 <= view["lander"]["x"] <= 12.0  # above the pad
+    for i in HELIPAD_CHUNKS:
+        view["terrain"][i]["height"] -= 0.4
+    with pytest.raises(CandidateRejected, match="touched the changed terrain"):
+        adapter.from_view(state, view)
+
+
+def test_surface_raised_into_the_lander_is_rejected(adapter: LunarLanderAdapter) -> None:
+    """The lander never flew through the raised pad, but its legs reach into it now: the
+    probe step past the prefix sees the contact."""
+    state = load(adapter, "in_flight")
+    view = adapter.to_view(state)
+    for i in HELIPAD_CHUNKS:
+        view["terrain"][i]["height"] = view["lander"]["y"] - 0.3
+    with pytest.raises(CandidateRejected, match="touched the changed terrain"):
+        adapter.from_view(state, view)
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda v: v["lander"].__setitem__("y", v["lander"]["y"] + 1.0), "read-only"),
+        (lambda v: v["terrain"][3].__setitem__("x", 7.0), "read-only"),
+        (lambda v: v["terrain"][5].__setitem__("height", 2.0), "level"),
+        (lambda v: v.__setitem__("helipad_y", 1.0), "disagrees"),
+        (lambda v: v["terrain"][0].__setitem__("height", -0.5), "bounds"),
+    ],
+)
+def test_invalid_views_are_rejected(adapter: LunarLanderAdapter, edit, match: str) -> None:
+    state = load(adapter, "in_flight")
+    view = adapter.to_view(state)
+    edit(view)
+    with pytest.raises(CandidateRejected, match=match):
+        adapter.from_view(state, view)
+
+
+def test_unchanged_view_returns_the_state(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "touched_down")
+    assert adapter.from_view(state, adapter.to_view(state)) is state
+
+
+def test_json_round_trip(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "in_flight")
+    view = adapter.to_view(state)
+    for t in view["terrain"]:
+        t["height"] -= 0.123456789
+    edited = adapter.from_view(state, view)
+    for s in (state, edited):
+        back = adapter.state_from_json(json.loads(json.dumps(adapter.state_to_json(s))))
+        assert back == s
+        assert np.array_equal(adapter.state_vector(back), adapter.state_vector(s))
+
+
+def test_bad_json_is_a_clear_error(adapter: LunarLanderAdapter) -> None:
+    with pytest.raises(ValueError, match="not a LunarLander state"):
+        adapter.state_from_json({"reset_seed": 1, "actions": [7]})
+    with pytest.raises(ValueError, match="not a LunarLander state"):
+        adapter.state_from_json({"seed": 1})
+
+
+def test_outcomes(adapter: LunarLanderAdapter) -> None:
+    state = load(adapter, "in_flight")
+    _, _, landed = heuristic_run(adapter, state, seed=11)
+    assert landed is Outcome.SUCCESS
+    adapter.set_state(state)
+    adapter.set_seed(0)
+    outcome, steps = None, 0
+    while outcome is None:
+        result = adapter.step(0)
+        outcome, steps = result.outcome, steps + 1
+    assert outcome is Outcome.FAILURE and adapter._env.game_over
+    assert result.reward == -100
+    adapter.set_state(state)
+    adapter.set_seed(0)
+    outcome = None
+    while outcome is None:
+        result = adapter.step(1)
+        outcome = result.outcome
+    assert outcome is Outcome.FAILURE
+
+
+def test_random_init_is_a_function_of_rng(adapter: LunarLanderAdapter) -> None:
+    a = adapter.random_init(np.random.default_rng(4))
+    b = adapter.random_init(np.random.default_rng(4))
+    assert a == b and a.actions == ()
+    adapter.set_state(a)
+    assert np.array_equal(adapter.observe(), adapter.state_vector(b))
+
+
+def test_render_is_an_rgb_image(adapter: LunarLanderAdapter) -> None:
+    image = adapter.render(load(adapter, "touched_down"))
+    assert image.shape == (400, 600, 3) and image.dtype == np.uint8
+    assert image.min() < image.max()
+
+
+def linear_pilot(obs: np.ndarray) -> np.ndarray:
+    """A batch-independent policy (row-wise products and sums, no BLAS)."""
+    weights = np.random.default_rng(0).normal(size=(8, 4))
+    return ((obs[:, :, None] * weights[None]).sum(axis=1)).argmax(axis=1)
+
+
+def test_rollout_batch_equals_single_rollouts(adapter: LunarLanderAdapter) -> None:
+    from pifuzz_dsl.engine.rollout import single_rollout
+
+    states = [load(adapter, "in_flight"), load(adapter, "touched_down"), load(adapter, "in_flight")]
+    seeds = [1, 2, 3]
+    batched = adapter.rollout_batch(states, seeds, linear_pilot)
+    single = [
+        single_rollout(adapter, linear_pilot, s, r) for s, r in zip(states, seeds, strict=True)
+    ]
+    assert batched == single
+    assert batched[0].actions != batched[2].actions or batched[0].steps != batched[2].steps
