@@ -17,7 +17,8 @@ part of the view and are kept from the base state.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -53,6 +54,8 @@ from pifuzz_dsl.engine.adapter import (
     EnvAdapter,
     Outcome,
     Run,
+    SearchBudget,
+    SearchResult,
     StepResult,
     View,
 )
@@ -310,6 +313,33 @@ class HighwayAdapter(EnvAdapter):
     def winning_actions(self, state: HighwayState, seed: int) -> list[int] | None:
         """A succeeding action sequence under ``seed`` (a witness for ``solvable``)."""
         return search.winning_actions(state, normalize_seed(seed), self.max_steps)
+
+    def search_winning_actions(
+        self,
+        state: HighwayState,
+        seed: int,
+        budget: SearchBudget,
+        *,
+        act: ActFn | None = None,
+        reference: Sequence[Any] | None = None,
+    ) -> SearchResult:
+        """``BoundedSearch`` answered exactly by the memoised exhaustive search: found is
+        ``solvable`` and the space is always covered (``exhausted``), so a generic driver
+        can be checked against ground truth. The budget, ``act`` and ``reference`` are
+        ignored: the exact search takes milliseconds (nodes are simulated steps)."""
+        del budget, act, reference
+        start = time.perf_counter()
+        actions, nodes = search.winning_actions_counted(
+            state, normalize_seed(seed), self.max_steps
+        )
+        return SearchResult(
+            found=actions is not None,
+            actions=actions,
+            nodes=nodes,
+            elapsed_s=time.perf_counter() - start,
+            exhausted=True,
+            detail="exact memoised depth-first search",
+        )
 
     def min_failure_probability(self, state: HighwayState) -> float:
         """P*_φ(s), exact (expectimax over the re-entry events; see ``search``)."""

@@ -65,13 +65,23 @@ def _steps_to_finish(cell: int) -> int:
 def winning_actions(state: HighwayState, seed: int, max_steps: int) -> list[int] | None:
     """A shortest-found action sequence that succeeds from ``state`` under ``seed`` within
     ``max_steps`` steps, or None when every sequence crashes or is truncated."""
+    return winning_actions_counted(state, seed, max_steps)[0]
+
+
+def winning_actions_counted(
+    state: HighwayState, seed: int, max_steps: int
+) -> tuple[list[int] | None, int]:
+    """``winning_actions`` and the number of simulated steps (search nodes) it took."""
     t_end = state.t + max_steps
     dead: set[HighwayState] = set()
+    nodes = 0
 
     def dfs(s: HighwayState) -> list[int] | None:
+        nonlocal nodes
         if s in dead:
             return None
         for a in SEARCH_ORDER:
+            nodes += 1
             nxt, outcome = step_scalar(s, int(a), seed)
             if outcome == StepOutcome.SUCCESS:
                 return [int(a)]
@@ -83,7 +93,8 @@ def winning_actions(state: HighwayState, seed: int, max_steps: int) -> list[int]
         dead.add(s)
         return None
 
-    return dfs(state)
+    found = dfs(state)
+    return found, nodes
 
 
 # -- PerfectBug: expectimax ------------------------------------------------------------

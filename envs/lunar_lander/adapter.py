@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -38,12 +39,15 @@ from envs.lunar_lander.schema import (
     H,
     W,
 )
+from envs.lunar_lander.search import LandingSearch
 from pifuzz_dsl.engine.adapter import (
     ActFn,
     CandidateRejected,
     EnvAdapter,
     Outcome,
     Run,
+    SearchBudget,
+    SearchResult,
     StepResult,
     View,
 )
@@ -201,6 +205,7 @@ class LunarLanderAdapter(EnvAdapter):
         self._actions: list[int] = []
         self._reseeds: list[tuple[int, int]] = []
         self._obs: np.ndarray | None = None
+        self._searcher: LandingSearch | None = None
 
     @property
     def _scratch(self) -> ReplayLander:
@@ -431,6 +436,26 @@ class LunarLanderAdapter(EnvAdapter):
             live = still
         return runs
 
+    def search_winning_actions(
+        self,
+        state: LanderState,
+        seed: int,
+        budget: SearchBudget,
+        *,
+        act: ActFn | None = None,
+        reference: Sequence[Any] | None = None,
+    ) -> SearchResult:
+        """``BoundedSearch``: a landing from ``state`` under ``seed`` within ``budget``, by
+        the policy with one deviation (given ``act``) and a depth-first search over
+        10-step macro-actions, refined down to single steps (see
+        ``envs.lunar_lander.search``). ``found`` proves the failure avoidable;
+        ``exhausted`` (a proof of unavoidability) only comes from a complete 1-step
+        search, so mostly an unfound landing is "not shown avoidable within the budget"."""
+        if self._searcher is None:
+            self._searcher = LandingSearch(self)
+        ref = None if reference is None else [int(a) for a in reference]
+        return self._searcher.search(state, int(seed), budget, act=act, reference=ref)
+
     def state_to_json(self, state: LanderState) -> dict[str, Any]:
         return _StateJSON(
             reset_seed=state.reset_seed,
@@ -469,3 +494,5 @@ class LunarLanderAdapter(EnvAdapter):
                 env.close()
         for worker in self._workers:
             worker.close()
+        if self._searcher is not None:
+            self._searcher.close()

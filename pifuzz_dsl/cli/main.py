@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import typer
 
-from pifuzz_dsl.cli import engine_commands, lang_commands, report_commands
+from pifuzz_dsl.cli import engine_commands, lang_commands, report_commands, search_commands
 
 app = typer.Typer(
     name="pifuzz",
@@ -31,6 +31,7 @@ app = typer.Typer(
 lang_commands.register(app)
 engine_commands.register(app)
 report_commands.register(app)
+search_commands.register(app)
 
 
 def run() -> None:

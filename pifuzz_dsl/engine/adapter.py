@@ -3,9 +3,10 @@
 It is the paper's simulator interface (``randomInit / setState / step / setSeed``) plus
 what a generic engine needs around it: the state schema for the compiler, a state view
 for compiled operators, a flat vector for Euclidean diversity, JSON round-trips for the
-campaign store, and two optional capabilities an adapter may offer (batched rollouts,
-exhaustive search). Nothing outside ``envs/`` may branch on a domain's name; whatever a
-domain does differently it does behind these methods.
+campaign store, and optional capabilities an adapter may offer (batched rollouts,
+exhaustive search, a bounded search for a winning action sequence). Nothing outside
+``envs/`` may branch on a domain's name; whatever a domain does differently it does
+behind these methods.
 
 Randomness contract: ``set_seed(r)`` called after ``set_state(s)`` fixes every random
 draw of the run that follows, so that the same ``(s, r)`` gives a bit-identical run in
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
@@ -158,3 +159,62 @@ class ExhaustiveSearch(Protocol):
     def min_failure_probability(self, state: State) -> float:
         """P*_φ(s): the least failure probability any policy achieves from ``state``."""
         ...
+
+
+@dataclass(frozen=True)
+class SearchBudget:
+    """How long a bounded search may run. ``None`` leaves that bound off; at least one
+    must be set. Only a node budget makes a search reproducible: where a time budget
+    stops depends on the machine's speed."""
+
+    max_seconds: float | None = 10.0
+    max_nodes: int | None = None
+    """What a node is belongs to the adapter (e.g. one macro-action of k steps)."""
+
+    def __post_init__(self) -> None:
+        if self.max_seconds is None and self.max_nodes is None:
+            raise ValueError("a search budget needs max_seconds or max_nodes")
+        if self.max_seconds is not None and not self.max_seconds > 0:
+            raise ValueError(f"max_seconds must be > 0, got {self.max_seconds}")
+        if self.max_nodes is not None and self.max_nodes < 1:
+            raise ValueError(f"max_nodes must be ≥ 1, got {self.max_nodes}")
+
+
+@dataclass
+class SearchResult:
+    """What a bounded search for a winning action sequence found.
+
+    Only two answers are conclusive: ``found`` (the failure was avoidable: ``actions``
+    succeed from the state under the seed) and ``exhausted and not found`` (the whole
+    search space was covered: no action sequence succeeds, the failure was unavoidable).
+    ``not found and not exhausted`` means "not shown avoidable within the budget"."""
+
+    found: bool
+    actions: list[Any] | None
+    nodes: int
+    elapsed_s: float
+    exhausted: bool
+    """True only when the search covered every action sequence (a proof)."""
+    detail: str = ""
+    """How the answer was reached (which phase found it, or why it stopped)."""
+
+
+@runtime_checkable
+class BoundedSearch(Protocol):
+    """Optional: look for an action sequence that succeeds from ``state`` under ``seed``
+    within ``budget``: how many FailureSeedBug reports were avoidable, on domains too
+    large for ``ExhaustiveSearch``.
+
+    ``act`` (the policy under test) and ``reference`` (the actions of its failing run
+    from ``state`` under ``seed``) are hints an adapter may use to search near the
+    policy's own run first; an exact search may ignore them."""
+
+    def search_winning_actions(
+        self,
+        state: State,
+        seed: int,
+        budget: SearchBudget,
+        *,
+        act: ActFn | None = None,
+        reference: Sequence[Any] | None = None,
+    ) -> SearchResult: ...
