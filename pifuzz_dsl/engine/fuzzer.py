@@ -45,6 +45,9 @@ class PoolEntry:
     """``none``, ``random`` or ``policy``: how the walk chose its actions."""
     walk_actions: list[Any] = field(default_factory=list)
     trial: int = 0
+    counts_before: dict[str, int] = field(default_factory=dict)
+    """The fuzzer's ``too_close``/``walk_ended`` counts before this entry's trial: stored
+    in the pool record so that a resumed campaign restores its statistics exactly."""
 
 
 @dataclass
@@ -137,6 +140,7 @@ class Fuzzer:
             walk=walk,
             walk_actions=actions,
             trial=number,
+            counts_before={"too_close": self.stats.too_close, "walk_ended": self.stats.walk_ended},
         )
         self._index.add(vector)
         self.pool.append(entry)
@@ -153,3 +157,6 @@ class Fuzzer:
             self._index.add(entry.vector)
         self.stats.trials = trials
         self.stats.added = len(entries)
+        last = entries[-1].counts_before if entries else {}
+        self.stats.too_close = int(last.get("too_close", 0))
+        self.stats.walk_ended = int(last.get("walk_ended", 0))

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from pifuzz_dsl.engine.adapter import ActFn, BatchedRollouts, EnvAdapter, Outcome, Run, State
+from pifuzz_dsl.engine.faults import deadline
 
 
 def to_jsonable_action(action: Any) -> Any:
@@ -75,11 +76,26 @@ class RolloutStats:
 class Rollouts:
     """Turns (state, seed) pairs into runs of one policy on one adapter."""
 
-    def __init__(self, adapter: EnvAdapter, act: ActFn, *, batched: bool = True) -> None:
+    def __init__(
+        self,
+        adapter: EnvAdapter,
+        act: ActFn,
+        *,
+        batched: bool = True,
+        step_timeout: float | None = None,
+    ) -> None:
         self.adapter = adapter
         self.act = act
         self.batched = batched and isinstance(adapter, BatchedRollouts)
         self.stats = RolloutStats()
+        self.step_timeout = step_timeout
+        """Seconds per step of the horizon a rollout may take before it counts as hung
+        (one timer per batch, or per run on the one-at-a-time path; see ``faults``)."""
+
+    def _limit(self) -> float | None:
+        if self.step_timeout is None:
+            return None
+        return self.step_timeout * max(1, int(self.adapter.max_steps))
 
     def run(self, state: State, seed: int) -> Run:
         return self.run_many([state], [seed])[0]
@@ -90,10 +106,13 @@ class Rollouts:
         if not states:
             return []
         if self.batched:
-            runs = self.adapter.rollout_batch(list(states), list(seeds), self.act)  # type: ignore[attr-defined]
+            with deadline(self._limit()):
+                runs = self.adapter.rollout_batch(list(states), list(seeds), self.act)  # type: ignore[attr-defined]
         else:
-            pairs = zip(states, seeds, strict=True)
-            runs = [single_rollout(self.adapter, self.act, s, r) for s, r in pairs]
+            runs = []
+            for s, r in zip(states, seeds, strict=True):
+                with deadline(self._limit()):
+                    runs.append(single_rollout(self.adapter, self.act, s, r))
         self.stats.rollouts += len(runs)
         self.stats.steps += sum(run.steps for run in runs)
         return runs
