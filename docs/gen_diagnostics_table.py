@@ -22,11 +22,13 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from pifuzz_dsl.compiler.compile import compile_path  # noqa: E402
-from pifuzz_dsl.language.diagnostics import CODES  # noqa: E402
+from pifuzz_dsl.language.diagnostics import CODES, DYNAMIC_CODES  # noqa: E402
 
 DOC = ROOT / "docs" / "language.md"
 BROKEN_DIR = ROOT / "tests" / "fixtures" / "specs" / "broken"
 FIXED_DIR = ROOT / "tests" / "fixtures" / "specs" / "fixed"
+DYNAMIC_DIR = ROOT / "tests" / "fixtures" / "specs" / "dynamic"
+"""Pairs for the codes only `lint --dynamic` reports: ``broken/`` and ``fixed/`` inside."""
 START = "<!-- diagnostics-table:start -->"
 END = "<!-- diagnostics-table:end -->"
 _CODE_PREFIX = re.compile(r"^(rlx\d{3})_", re.IGNORECASE)
@@ -87,6 +89,8 @@ def _code_of(path: Path) -> str:
 
 
 def _severity(code: str, paths: list[Path]) -> str:
+    if code in DYNAMIC_CODES:  # the simulator's verdict; compiling the fixture shows nothing
+        return "warning (`--dynamic`)"
     sev = set()
     for p in paths:
         sev |= {d.severity for d in compile_path(p, display=p.name).bag.items if d.code == code}
@@ -95,7 +99,7 @@ def _severity(code: str, paths: list[Path]) -> str:
 
 def render_table() -> str:
     by_code: dict[str, list[Path]] = {}
-    for p in sorted(BROKEN_DIR.glob("*.relax")):
+    for p in sorted(BROKEN_DIR.glob("*.relax")) + sorted((DYNAMIC_DIR / "broken").glob("*.relax")):
         by_code.setdefault(_code_of(p), []).append(p)
     rows = [
         "| Code | Severity | Meaning | Broken | Fixed | Fixtures |",
@@ -106,7 +110,7 @@ def render_table() -> str:
         broken_cell = fixed_cell = "—"
         links = []
         for i, p in enumerate(paths):
-            fixed = FIXED_DIR / p.name
+            fixed = (FIXED_DIR if p.parent == BROKEN_DIR else p.parent.parent / "fixed") / p.name
             b_rel = p.relative_to(ROOT).as_posix()
             f_rel = fixed.relative_to(ROOT).as_posix()
             links.append(f"[{p.stem}](../{b_rel}) → [fixed](../{f_rel})")

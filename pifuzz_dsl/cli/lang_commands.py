@@ -74,15 +74,49 @@ def lint(
     fmt: FormatOpt = "full",
     strict: Annotated[bool, typer.Option("--strict", help="Exit 1 on warnings too.")] = False,
     allow: AllowOpt = None,
+    dynamic: Annotated[bool, typer.Option(
+        "--dynamic", help="Also test each operation in the simulator (Definition 2): "
+        "RLX801 where actions that win from the harder state fail from the easier one.")]
+    = False,
+    policy: Annotated[str | None, typer.Option(
+        "--policy", "-p", help="--dynamic: the policy whose runs are replayed "
+        "(default: the spec's policy, if it loads).")] = None,
+    samples: Annotated[int, typer.Option(
+        "--samples", help="--dynamic: sampled states per spec.")] = 30,
+    seed: Annotated[int, typer.Option("--seed", help="--dynamic: seed of the sampling.")] = 0,
+    out: Annotated[Path | None, typer.Option(
+        "--out", help="--dynamic: write the per-operation counts and every counterexample "
+        "(both states, seed, actions) to this JSON file.")] = None,
 ) -> None:
-    """Check .relax specs and print diagnostics (file:line:col: CODE message)."""
+    """Check .relax specs and print diagnostics (file:line:col: CODE message).
+
+    With --dynamic, each spec that compiles is also checked against its adapter's
+    simulator; that is sampling, so passing it is evidence, not a proof."""
     _check_inputs(specs, fmt)
+    if dynamic and samples < 1:
+        raise _usage("--samples must be at least 1")
+    if dynamic and seed < 0:
+        raise _usage("--seed must be non-negative")
     diags: list[Diagnostic] = []
     sources: dict[str, str] = {}
+    reports: dict[str, object] = {}
     for p in specs:
         r = compile_path(p, allowed_prefixes=_prefixes(allow))
-        diags += r.bag.sorted()
+        file_diags = r.bag.sorted()
+        if dynamic:
+            file_diags = sorted(
+                file_diags + _dynamic(p, r, policy, samples, seed, allow, fmt, reports),
+                key=lambda d: (d.line, d.column, d.code, d.message),
+            )
+        diags += file_diags
         sources[r.file] = r.text or ""
+    if dynamic and out is not None:
+        import json
+
+        try:
+            out.write_text(json.dumps(reports, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise _usage(f"{out}: cannot write: {exc.strerror or exc}") from None
     _emit(diags, fmt, sources, err=False)
     errors, warnings = _counts(diags)
     if fmt in ("full", "concise"):
@@ -93,6 +127,70 @@ def lint(
             typer.echo(f"All checks passed ({_plural(len(specs), 'file')}).")
     if errors or (strict and warnings):
         raise typer.Exit(1)
+
+
+def _dynamic(path: Path, r: CompileResult, policy: str | None, samples: int, seed: int,
+             allow: list[str] | None, fmt: str, reports: dict[str, object]) -> list[Diagnostic]:
+    """The dynamic check of one compiled spec; its table goes to stderr for the machine
+    formats, so that their stdout stays parseable."""
+    from pifuzz_dsl.compiler import runtime
+    from pifuzz_dsl.engine import dynamic_lint
+    from pifuzz_dsl.engine.loading import LoadError, instantiate_adapter
+
+    err = fmt not in ("full", "concise")
+    if r.ir is None:
+        typer.echo(f"{r.file}: not checked dynamically (it does not compile)", err=True)
+        return []
+    compiled = runtime.load_ir(r.ir)
+    if not compiled.adapter:
+        typer.echo(f"{r.file}: not checked dynamically (no adapter binding)", err=True)
+        return []
+    try:
+        adapter = instantiate_adapter(compiled.adapter, compiled.adapter_kwargs,
+                                      _prefixes(allow))
+    except LoadError as exc:  # e.g. a schema-only binding: the static result stands
+        typer.echo(f"{r.file}: not checked dynamically: {exc}", err=True)
+        return []
+    act, name = _dynamic_policy(policy, compiled, path, adapter, r.file)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+        report = dynamic_lint.check_operations(compiled, adapter, act, samples=samples,
+                                               seed=seed, policy_name=name)
+    except (AttributeError, NotImplementedError, TypeError) as exc:
+        raise _usage(f"{r.file}: --dynamic: the adapter cannot run the check: {exc}") from None
+    finally:
+        adapter.close()
+    reports[r.file] = report.to_json()
+    for line in dynamic_lint.summary_lines(report, r.file):
+        typer.echo(line, err=err)
+    return dynamic_lint.diagnostics(report, r.file)
+
+
+def _dynamic_policy(policy: str | None, compiled: object, path: Path, adapter: object,
+                    file: str) -> tuple[object | None, str | None]:
+    """The explicit --policy must load; the spec's own policy is used if it loads (a
+    missing file is a note, not an error: the check still has random and searched runs)."""
+    from pifuzz_dsl.policies import PolicyLoadError, load_policy
+
+    source = policy
+    if source is None and getattr(compiled, "policy", None):
+        candidate = Path(compiled.policy)  # type: ignore[attr-defined]
+        beside = path.resolve().parent / candidate
+        source = str(candidate if candidate.exists() or candidate.is_absolute() or
+                     not beside.exists() else beside)
+    if source is None:
+        return None, None
+    try:
+        loaded = load_policy(source, adapter.observation_space,  # type: ignore[attr-defined]
+                             adapter.action_space)  # type: ignore[attr-defined]
+    except PolicyLoadError as exc:
+        if policy is not None:
+            raise _usage(f"--policy: {exc}") from None
+        typer.echo(f"{file}: the spec's policy does not load ({exc}); using none", err=True)
+        return None, None
+    return loaded.act, source
 
 
 def default_output(spec: Path) -> Path:

@@ -1,7 +1,9 @@
 """Fuzzer and oracle settings (paper names), their defaults and their checks.
 
 Defaults are the paper's where it gives one (INC_PROB 0.8, POL_PROB 0.2, ORACLE_BUDGET
-500, 30 seeds for P_φ). DIV_THRESH and WALK_LENGTH are domain-specific; absent, they
+500, 30 seeds for P_φ). ``alpha`` and ``confirm_seeds`` are not the paper's: they
+configure MMBugSound, the oracle with a stated confidence (docs/oracles.md).
+DIV_THRESH and WALK_LENGTH are domain-specific; absent, they
 default to ``DEFAULT_DIV_THRESH``/``DEFAULT_WALK_LENGTH`` and lint warns (RLX603).
 """
 
@@ -29,11 +31,15 @@ class Settings(BaseModel):
     phi_seeds: int = 30
     truncation: Literal["failure", "success"] = "success"
     max_steps: int | None = None
+    alpha: float = 0.05
+    """Significance level of MMBugSound's one-sided exact test (its false-report rate)."""
+    confirm_seeds: int = 100
+    """Fresh seeds on which MMBugSound confirms its selected witness."""
 
 
 @dataclass(frozen=True)
 class _Rule:
-    kind: Literal["prob", "float", "int", "choice"]
+    kind: Literal["prob", "open_prob", "float", "int", "choice"]
     lo: float = 0.0
     hi: float = float("inf")
     choices: tuple[str, ...] = ()
@@ -53,6 +59,10 @@ RULES: dict[str, _Rule] = {
     "truncation": _Rule("choice", choices=("failure", "success"),
                         doc="how a time-limit cut-off counts"),
     "max_steps": _Rule("int", 1, 100_000_000, doc="episode horizon (else the adapter's)"),
+    "alpha": _Rule("open_prob", 0.0, 1.0,
+                   doc="significance level of MMBugSound's confirmation test, in (0, 1)"),
+    "confirm_seeds": _Rule("int", 1, 100_000,
+                           doc="fresh seeds on which MMBugSound confirms a witness"),
 }
 
 
@@ -101,6 +111,13 @@ def _check_value(s: ast.Setting, rule: _Rule, bag: DiagnosticBag) -> object | No
     if rule.kind == "int" and v.is_float:
         bag.error("RLX605", f"`{s.name}` needs an integer, not {v.value}", v.pos, help=rule.doc)
         return None
+    if rule.kind == "open_prob":
+        # A level of 0 never reports and 1 always does: both defeat the test.
+        if not (rule.lo < v.value < rule.hi):
+            bag.error("RLX601", f"`{s.name}` = {v.value} is out of range "
+                      f"({rule.lo:g}, {rule.hi:g})", v.pos, help=rule.doc)
+            return None
+        return float(v.value)
     if not (rule.lo <= v.value <= rule.hi):
         hi = "∞" if rule.hi == float("inf") else f"{rule.hi:g}"
         bag.error("RLX601", f"`{s.name}` = {v.value} is out of range [{rule.lo:g}, {hi}]",

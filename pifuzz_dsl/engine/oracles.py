@@ -4,7 +4,8 @@ All oracles of one pool state share one ``StateEvaluation``: a memo of runs keye
 (which state, seed) and the two candidate streams. Oracles therefore see the same
 candidates and the same runs, and the paper's guaranteed relations hold on the records:
 RuleSeedBug ⊆ MMSeedBugBasic ⊆ PerfectSeedBug ⊆ FailureSeedBug, MMBug ⊆ PerfectBug,
-MMSeedBug2Bug ⊆ MMSeedBugBasic ∩ MMBug.
+MMSeedBug2Bug ⊆ MMSeedBugBasic ∩ MMBug. MMBugSound (not in the paper; docs/oracles.md)
+selects its witness among MMBug's hits, so MMBugSound ⊆ MMBug ⊆ PerfectBug as well.
 
 Candidates are examined in order, in chunks: with a batching adapter a chunk of runs
 costs about as much as one, and the verdict is the one the one-at-a-time loop reaches
@@ -35,6 +36,7 @@ ORACLE_NAMES = (
     "mmseedbugbasic",
     "mmseedbugext",
     "mmbug",
+    "mmbugsound",
     "mmseedbug2bug",
     "perfectseedbug",
     "perfectbug",
@@ -49,6 +51,10 @@ class OracleSettings:
     truncation: str
     chunk: int = 64
     """Candidates examined per batch; 1 gives the plain one-rollout-at-a-time path."""
+    alpha: float = 0.05
+    """MMBugSound's significance level: its chance of reporting a state that is no bug."""
+    confirm_seeds: int = 100
+    """Fresh seeds, disjoint from ``phi_seeds``, on which MMBugSound tests its witness."""
 
 
 @dataclass
@@ -110,6 +116,19 @@ class StateEvaluation:
         self.phi_seeds = derive_seeds(ctx.master_seed, ctx.settings.phi_seeds, "phi", entry.index)
         self._runs: dict[tuple[Any, int], Run] = {}
         self._solvable: dict[int, bool] = {}
+        self._confirm_seeds: list[int] | None = None
+
+    @property
+    def confirm_seeds(self) -> list[int]:
+        """MMBugSound's confirmation seeds: derived under the key ``("confirm", index)``
+        and stripped of any selection seed, so that the confirmation runs are independent
+        of the runs the witness was chosen by (a 31-bit collision is rare but possible)."""
+        if self._confirm_seeds is None:
+            self._confirm_seeds = confirmation_seeds(
+                self.ctx.master_seed, self.entry.index, self.ctx.settings.confirm_seeds,
+                self.phi_seeds,
+            )
+        return self._confirm_seeds
 
     # -- runs ----------------------------------------------------------------------
     def runs(self, requests: list[tuple[Any, State, int]]) -> list[Run]:
@@ -175,6 +194,46 @@ class StateEvaluation:
         return hits, tried
 
 
+def confirmation_seeds(master: int, index: int, n: int, exclude: list[int]) -> list[int]:
+    """``n`` seeds for pool state ``index``, none of them in ``exclude`` (replay derives
+    them the same way from the record's ``confirm_seeds_derivation``)."""
+    banned = set(exclude)
+    extra = 0
+    while True:
+        seeds = [r for r in derive_seeds(master, n + extra, "confirm", index) if r not in banned]
+        unique = list(dict.fromkeys(seeds))
+        if len(unique) >= n:
+            return unique[:n]
+        extra += n - len(unique)
+
+
+SELECTION_BLOCK = 16
+"""MMBugSound chooses its witness among the candidates of the first aligned block of this
+many (in stream order) that holds one MMBug would accept. A fixed block, not the executor's
+chunk, keeps the verdict independent of batching; it divides the default chunk (64), so
+beside MMBug with default batching the selection reuses MMBug's runs and costs nothing
+extra, and one-at-a-time (``--plain``) it costs at most 16 candidates' runs beyond MMBug's."""
+
+SOUND_TEST = (
+    "one-sided exact McNemar test (sign test on the discordant pairs): "
+    "scipy.stats.binomtest(b, b + c, 0.5, alternative='greater')"
+)
+
+
+def mcnemar_one_sided(b: int, c: int) -> float:
+    """P-value of H0 "t fails at least as often as s" against H1 "t fails less often".
+
+    Under common seeds the pairs (s fails?, t fails?) are i.i.d.; P_φ(s) − P_φ(t) equals
+    P(s fails, t succeeds) − P(s succeeds, t fails), so under H0 a discordant pair is of
+    the first kind with probability ≤ 1/2, and b given b + c is at most Binomial(n, 1/2)."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    from scipy.stats import binomtest
+
+    return float(binomtest(b, n, 0.5, alternative="greater").pvalue)
+
+
 class OracleUnavailable(Exception):
     """The adapter lacks a capability this oracle needs (e.g. exhaustive search)."""
 
@@ -221,6 +280,9 @@ def mm_seed_bug_basic(ev: StateEvaluation) -> OracleResult:
             "candidate_index": k,
             "proof": "Proposition 3 (ii): the harder state is solved under the same seed, "
             "so this failing run was avoidable",
+            "claim": "a proof under this one seed (no estimate, no error probability): the "
+            "policy's failure from the state under the seed was avoidable, provided the "
+            "operation is a relaxation under every seed (Definition 2)",
         },
         witness=cand,
         witness_role="unrelaxed",
@@ -333,6 +395,101 @@ def mm_bug(ev: StateEvaluation) -> OracleResult:
     return OracleResult(True, [finding], candidates_tried=tried)
 
 
+def mm_bug_sound(ev: StateEvaluation) -> OracleResult:
+    """MMBug with a stated confidence: select a witness on ``phi_seeds``, test it on fresh
+    ``confirm_seeds``.
+
+    MMBug reports s as soon as one of up to ORACLE_BUDGET harder states t has a lower
+    frequency on the same 30 seeds — the maximum of many noisy estimates, so its error
+    rate is unknown. Here the selection seeds only choose t (the lowest selection count
+    in the first block of candidates that holds an MMBug hit); the claim P_φ(π, t) <
+    P_φ(π, s) is then tested once, on seeds the choice never saw, with a one-sided exact
+    paired test at level ``alpha``. One test per state needs no correction for the
+    candidates. A significant result implies a bug: P_φ(π, s) > P_φ(π, t) ≥ P*_φ(t) ≥
+    P*_φ(s) when the operation is a relaxation (Prop. 3 (i)); so among states that are no
+    bug, at most a share ``alpha`` is reported (per state, not per campaign)."""
+    n_sel = len(ev.phi_seeds)
+    fails_s = ev.failures_over_seeds("s", ev.entry.state)
+    if fails_s == 0:
+        return OracleResult(False)
+    stream = ev.unrelaxed
+    chosen: tuple[int, int, Candidate] | None = None
+    scanned = block_start = 0
+    for start in range(0, len(stream), SELECTION_BLOCK):
+        block_start = start
+        items = [
+            (k, c) for k, c in stream.chunk(start, SELECTION_BLOCK) if isinstance(c, Candidate)
+        ]
+        scanned = min(start + SELECTION_BLOCK, len(stream))
+        requests = [(("unrelax", k), c.state, r) for k, c in items for r in ev.phi_seeds]
+        runs = ev.runs(requests)
+        block = []
+        for j, (k, cand) in enumerate(items):
+            fails_t = sum(ev.failed(r) for r in runs[j * n_sel : (j + 1) * n_sel])
+            if fails_t < fails_s:
+                block.append((fails_t, k, cand))
+        if block:
+            chosen = min(block, key=lambda x: (x[0], x[1]))
+            break
+    if chosen is None:
+        return OracleResult(False, candidates_tried=scanned)
+    sel_fails_t, k, cand = chosen
+    seeds = ev.confirm_seeds
+    runs = ev.runs(
+        [("s", ev.entry.state, r) for r in seeds] + [(("unrelax", k), cand.state, r) for r in seeds]
+    )
+    out_s = [ev.failed(r) for r in runs[: len(seeds)]]
+    out_t = [ev.failed(r) for r in runs[len(seeds) :]]
+    b = sum(fs and not ft for fs, ft in zip(out_s, out_t, strict=True))
+    c = sum(ft and not fs for fs, ft in zip(out_s, out_t, strict=True))
+    p_value = mcnemar_one_sided(b, c)
+    alpha = ev.ctx.settings.alpha
+    if not p_value <= alpha:
+        return OracleResult(False, candidates_tried=scanned)
+    n = len(seeds)
+    finding = Finding(
+        "mmbugsound",
+        "bug",
+        ev.entry.state,
+        None,
+        {
+            "test": SOUND_TEST,
+            "hypothesis": "H0: P_φ(π, t) ≥ P_φ(π, s); H1: P_φ(π, t) < P_φ(π, s), "
+            "t the witness (harder than s)",
+            "alpha": alpha,
+            "p_value": p_value,
+            "b": b,
+            "c": c,
+            "n_discordant": b + c,
+            "n": n,
+            "selection_seeds": ev.phi_seeds,
+            "selection_seeds_derivation": {
+                "fn": "derive_seeds", "master": ev.ctx.master_seed, "n": n_sel,
+                "key": ["phi", ev.entry.index],
+            },
+            "selection_failures": fails_s,
+            "selection_witness_failures": sel_fails_t,
+            "selection_block": [block_start, scanned],
+            "confirm_seeds": seeds,
+            "confirm_seeds_derivation": {
+                "fn": "confirmation_seeds", "master": ev.ctx.master_seed, "n": n,
+                "key": ["confirm", ev.entry.index], "excluding": "selection_seeds",
+            },
+            "failures": sum(out_s),
+            "witness_failures": sum(out_t),
+            "p_phi": sum(out_s) / n,
+            "witness_p_phi": sum(out_t) / n,
+            "candidate_index": k,
+            "claim": f"the policy fails on the state more often than necessary, at "
+            f"significance level {alpha:g} (per state); sound if the operation is a "
+            "relaxation under every seed",
+        },
+        witness=cand,
+        witness_role="unrelaxed",
+    )
+    return OracleResult(True, [finding], candidates_tried=scanned)
+
+
 def mm_seed_bug_2_bug(ev: StateEvaluation) -> OracleResult:
     """MMSeedBug2Bug: a MMSeedBugBasic report whose witness t also has P_φ(t) < P_φ(s)."""
     basic = mm_seed_bug_basic(ev)
@@ -354,6 +511,10 @@ def mm_seed_bug_2_bug(ev: StateEvaluation) -> OracleResult:
         witness_failures=fails_t,
         p_phi=fails_s / n,
         witness_p_phi=fails_t / n,
+        confirmation="MMBug's check adds the claim that the policy fails on the state more "
+        "often than necessary (Prop. 3 (i)), read from point estimates on phi_seeds with no "
+        "stated confidence; the seed-bug part stays a proof. mmbugsound gives that claim "
+        "a significance level",
     )
     finding = Finding(
         "mmseedbug2bug",
@@ -411,6 +572,7 @@ ORACLES: dict[str, Callable[[StateEvaluation], OracleResult]] = {
     "mmseedbugbasic": mm_seed_bug_basic,
     "mmseedbugext": mm_seed_bug_ext,
     "mmbug": mm_bug,
+    "mmbugsound": mm_bug_sound,
     "mmseedbug2bug": mm_seed_bug_2_bug,
     "perfectseedbug": perfect_seed_bug,
     "perfectbug": perfect_bug,

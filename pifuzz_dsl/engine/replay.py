@@ -8,6 +8,7 @@ environment is not deterministic under state + seed — the defect DESIGN.md §4
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,6 +68,8 @@ def verify_bug(
         if oracle == "mmbug" and "bug" not in result.runs:
             result.runs["bug"] = rollouts.run(state, evidence["phi_seeds"][0])
             result.runs["witness"] = rollouts.run(witness_state, evidence["phi_seeds"][0])
+    if oracle == "mmbugsound" and witness_state is not None:
+        _verify_sound(evidence, state, witness_state, rollouts, failed, check, result)
     if oracle in ("perfectseedbug", "perfectbug"):
         if not isinstance(adapter, ExhaustiveSearch):
             check("the adapter can search exhaustively", False)
@@ -81,3 +84,43 @@ def verify_bug(
             result.runs["bug"] = rollouts.run(state, evidence["phi_seeds"][0])
     result.reproduced = bool(result.checks) and all(ok for _, ok in result.checks)
     return result
+
+
+def _verify_sound(
+    evidence: dict[str, Any],
+    state: Any,
+    witness_state: Any,
+    rollouts: Rollouts,
+    failed: Callable[[Run], bool],
+    check: Callable[[str, bool], None],
+    result: ReplayResult,
+) -> None:
+    """MMBugSound: the selection counts, the confirmation pairs and the test's verdict.
+
+    The seeds are the record's own; that they are the ones the derivation gives (and
+    disjoint) is checked too, so a record cannot pass with hand-picked seeds."""
+    from pifuzz_dsl.engine.oracles import confirmation_seeds, mcnemar_one_sided
+
+    sel, conf = evidence["selection_seeds"], evidence["confirm_seeds"]
+    deriv = evidence.get("confirm_seeds_derivation") or {}
+    if "master" in deriv and "key" in deriv:
+        again = confirmation_seeds(int(deriv["master"]), int(deriv["key"][1]), len(conf), sel)
+        check("the confirmation seeds are the derived ones", again == conf)
+    check("selection and confirmation seeds are disjoint", not set(sel) & set(conf))
+    sel_s = sum(failed(r) for r in rollouts.run_many([state] * len(sel), sel))
+    sel_t = sum(failed(r) for r in rollouts.run_many([witness_state] * len(sel), sel))
+    recorded = (evidence["selection_failures"], evidence["selection_witness_failures"])
+    check("selection counts reproduce", (sel_s, sel_t) == recorded)
+    runs_s = rollouts.run_many([state] * len(conf), conf)
+    runs_t = rollouts.run_many([witness_state] * len(conf), conf)
+    out_s = [failed(r) for r in runs_s]
+    out_t = [failed(r) for r in runs_t]
+    b = sum(fs and not ft for fs, ft in zip(out_s, out_t, strict=True))
+    c = sum(ft and not fs for fs, ft in zip(out_s, out_t, strict=True))
+    check("the discordant pairs reproduce", (b, c) == (evidence["b"], evidence["c"]))
+    p = mcnemar_one_sided(b, c)
+    check("the p-value reproduces", abs(p - evidence["p_value"]) <= 1e-12)
+    check("the test rejects at the record's alpha", p <= evidence["alpha"])
+    if conf:
+        result.runs["bug"] = runs_s[0]
+        result.runs["witness"] = runs_t[0]

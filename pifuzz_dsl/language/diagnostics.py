@@ -2,7 +2,8 @@
 
 A diagnostic carries a stable code (``RLX1xx`` syntax, ``RLX2xx`` names/types, ``RLX3xx``
 bounds, ``RLX4xx`` monotonicity, ``RLX5xx`` guards and safety lint, ``RLX6xx`` settings,
-``RLX7xx`` unused declarations), a severity, a 1-based position and an optional help
+``RLX7xx`` unused declarations, ``RLX8xx`` the dynamic check of ``lint --dynamic``), a
+severity, a 1-based position and an optional help
 line. Renderers: ``concise`` (one line each, like ruff), ``full`` (with a caret frame
 and the help line, like rustc), ``json``, ``sarif`` (2.1.0) and ``github`` (workflow
 commands, so CI annotates the diff).
@@ -61,7 +62,13 @@ CODES: dict[str, str] = {
     "RLX701": "unused parameter",
     "RLX702": "unused bound variable (pick, loop or `as`)",
     "RLX703": "`harder when` entry that no operation changes",
+    "RLX801": "`lint --dynamic`: in the simulator the operation does not go the direction "
+    "it claims (Definition 2 counterexample)",
 }
+
+DYNAMIC_CODES = frozenset({"RLX801"})
+"""Codes only ``lint --dynamic`` reports (it runs the simulator); the static compiler
+never does, so their fixtures live in ``tests/fixtures/specs/dynamic/``."""
 
 
 @dataclass(frozen=True)

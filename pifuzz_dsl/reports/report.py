@@ -124,6 +124,7 @@ _REPRESENTATIVE_ORDER = (
     "mmseedbug2bug",
     "mmseedbugbasic",
     "mmbug",
+    "mmbugsound",
     "mmseedbugext",
     "ruleseedbug",
     "perfectbug",

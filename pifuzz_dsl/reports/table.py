@@ -153,6 +153,7 @@ GROUND_TRUTH = {
     "mmseedbugbasic": "perfectseedbug",
     "mmseedbug2bug": "perfectseedbug",
     "mmbug": "perfectbug",
+    "mmbugsound": "perfectbug",
 }
 
 

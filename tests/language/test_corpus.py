@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from pifuzz_dsl.compiler.compile import CompileResult, canonical_json, compile_path
-from pifuzz_dsl.language.diagnostics import CODES, FORMATS, Diagnostic, render
+from pifuzz_dsl.language.diagnostics import CODES, DYNAMIC_CODES, FORMATS, Diagnostic, render
 
 ROOT = Path(__file__).resolve().parents[2]
 BROKEN_DIR = ROOT / "tests" / "fixtures" / "specs" / "broken"
@@ -57,9 +57,15 @@ def test_corpora_are_not_empty() -> None:
 
 
 def test_every_code_has_a_broken_file() -> None:
-    """A code nobody can trigger from a file is either dead or untested."""
+    """A code nobody can trigger from a file is either dead or untested. Codes only
+    `lint --dynamic` reports have theirs under dynamic/ (tests/cli/test_dynamic_lint.py
+    runs them): the static compiler must not report them."""
     covered = {_code_of(p) for p in BROKEN}
-    assert covered == set(CODES), sorted(set(CODES) ^ covered)
+    assert covered == set(CODES) - DYNAMIC_CODES, sorted((set(CODES) - DYNAMIC_CODES) ^ covered)
+    dynamic = ROOT / "tests" / "fixtures" / "specs" / "dynamic"
+    for code in DYNAMIC_CODES:
+        for kind in ("broken", "fixed"):
+            assert list((dynamic / kind).glob(f"{code.lower()}_*.relax")), (code, kind)
 
 
 @pytest.mark.parametrize("path", BROKEN, ids=_ids(BROKEN))
