@@ -52,3 +52,34 @@ class NearestNeighbourIndex:
             diffs = np.stack(self._buffer) - vec
             best = min(best, float(np.sqrt(np.min(np.einsum("ij,ij->i", diffs, diffs)))))
         return best
+
+
+class BruteForceIndex:
+    """The published implementation's check: scan every pool point on every query
+    (O(pool size) per query). Same interface and same answers as
+    ``NearestNeighbourIndex``; kept only so ``pifuzz bench`` can measure what the KD-tree
+    saves (``fuzzer.kdtree_over_scan``)."""
+
+    def __init__(self, dim: int) -> None:
+        self.dim = dim
+        self._points = np.empty((0, dim), dtype=np.float64)
+        self._size = 0
+
+    def __len__(self) -> int:
+        return self._size
+
+    def add(self, vector: np.ndarray) -> None:
+        vec = np.asarray(vector, dtype=np.float64).reshape(self.dim)
+        if self._size == len(self._points):  # grow by doubling: amortised O(1) appends
+            grown = np.empty((max(16, 2 * self._size), self.dim), dtype=np.float64)
+            grown[: self._size] = self._points[: self._size]
+            self._points = grown
+        self._points[self._size] = vec
+        self._size += 1
+
+    def min_distance(self, vector: np.ndarray) -> float:
+        if not self._size:
+            return np.inf
+        vec = np.asarray(vector, dtype=np.float64).reshape(self.dim)
+        diffs = self._points[: self._size] - vec
+        return float(np.sqrt(np.min(np.einsum("ij,ij->i", diffs, diffs))))

@@ -1,4 +1,5 @@
-"""Where oracles run: in the campaign's process, or in a pool of worker processes.
+"""Where oracles run: in the campaign's process, in a pool of worker processes, or in
+Ray actors (local or on a cluster).
 
 Judging a pool state is a pure function of the state and the master seed (every random
 choice inside is keyed by the pool index), so it can run anywhere. Executors hand back
@@ -8,6 +9,14 @@ bugs in that order, so ids and files are the same for every executor and worker 
 Each worker builds its adapter, policy and compiled operators once, from a picklable
 ``ContextFactory``, and keeps them for every state it judges (spawn-safe: nothing is
 inherited from the parent process).
+
+Faults: an oracle whose rollouts raise or hang is recorded in the judgement's ``errors``
+and gives no verdict and no findings for that state (an aborted comparison proves
+nothing, so it can never be a false bug). A policy error (``PolicyCallError``) is not an
+environment fault and propagates: the campaign stops with a message naming the policy.
+A worker process that dies breaks its pool; ``ProcessExecutor`` then starts a new pool
+and re-submits every state still in flight, whose judgements are pure functions of the
+state and so come out the same.
 """
 
 from __future__ import annotations
@@ -16,12 +25,19 @@ import multiprocessing
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from pifuzz_dsl.engine.adapter import EnvAdapter
+from pifuzz_dsl.engine.faults import describe
 from pifuzz_dsl.engine.fuzzer import PoolEntry
 from pifuzz_dsl.engine.oracles import ORACLES, Finding, OracleContext, StateEvaluation
+from pifuzz_dsl.policies.base import PolicyCallError
+
+
+class ExecutorError(Exception):
+    """The executor cannot go on (its workers keep dying); a user-facing message."""
 
 
 @dataclass
@@ -35,6 +51,8 @@ class StateJudgement:
     rejections: Counter[str] = field(default_factory=Counter)
     rollouts: int = 0
     steps: int = 0
+    errors: list[dict[str, str]] = field(default_factory=list)
+    """Environment faults, one per oracle that aborted: ``oracle``, ``kind``, ``error``."""
 
 
 def judge_state(context: OracleContext, oracles: list[str], entry: PoolEntry) -> StateJudgement:
@@ -45,9 +63,19 @@ def judge_state(context: OracleContext, oracles: list[str], entry: PoolEntry) ->
     verdicts: dict[str, bool] = {}
     seconds: dict[str, float] = {}
     findings: list[Finding] = []
+    errors: list[dict[str, str]] = []
     for name in oracles:
         started = time.monotonic()
-        result = ORACLES[name](evaluation)
+        try:
+            result = ORACLES[name](evaluation)
+        except PolicyCallError:
+            raise
+        except Exception as err:  # the environment's or an adapter helper's fault
+            kind, text = describe(err)
+            errors.append({"oracle": name, "kind": kind, "error": text})
+            seconds[name] = time.monotonic() - started
+            verdicts[name] = False
+            continue
         seconds[name] = time.monotonic() - started
         verdicts[name] = result.flagged
         findings.extend(result.findings)
@@ -62,6 +90,7 @@ def judge_state(context: OracleContext, oracles: list[str], entry: PoolEntry) ->
         rejections=rejections,
         rollouts=context.rollouts.stats.rollouts - before[0],
         steps=context.rollouts.stats.steps - before[1],
+        errors=errors,
     )
 
 
@@ -124,23 +153,65 @@ def _worker_judge(entry: PoolEntry) -> StateJudgement:
 
 class ProcessExecutor:
     """A pool of spawned worker processes; at most ``2 × workers`` states in flight, so a
-    time limit stops the campaign soon after it is reached."""
+    time limit stops the campaign soon after it is reached.
 
-    def __init__(self, factory: ContextFactory, oracles: list[str], workers: int) -> None:
+    If a worker dies (killed, out of memory, a crash in native code) the pool is broken
+    for every future; a new pool is started and every state in flight re-submitted.
+    ``max_restarts`` bounds restarts that make no progress, so a state that kills every
+    worker stops the campaign with a message instead of looping forever."""
+
+    def __init__(
+        self, factory: ContextFactory, oracles: list[str], workers: int, max_restarts: int = 3
+    ) -> None:
         self.workers = workers
-        self._pool = ProcessPoolExecutor(
-            max_workers=workers,
+        self.factory = factory
+        self.oracles = oracles
+        self.max_restarts = max_restarts
+        self.restarts = 0
+        self._stalled = 0
+        self._pool = self._new_pool()
+        self._futures: dict[int, Future[StateJudgement]] = {}
+        self._entries: dict[int, PoolEntry] = {}
+        self._next = 0
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=self.workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_worker_init,
-            initargs=(factory, oracles),
+            initargs=(self.factory, self.oracles),
         )
-        self._futures: dict[int, Future[StateJudgement]] = {}
-        self._next = 0
+
+    def _restart(self) -> None:
+        self._stalled += 1
+        if self._stalled > self.max_restarts:
+            raise ExecutorError(
+                f"worker processes died {self._stalled} times while judging pool state "
+                f"{self._next}; giving up (every finished record is kept)"
+            )
+        self.restarts += 1
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = self._new_pool()
+        for index in sorted(self._entries):
+            self._futures[index] = self._pool.submit(_worker_judge, self._entries[index])
+
+    def _result(self, index: int) -> StateJudgement:
+        while True:
+            try:
+                return self._futures[index].result()
+            except BrokenProcessPool:
+                self._restart()
 
     def submit(self, entry: PoolEntry) -> None:
         if len(self._futures) >= 2 * self.workers:
-            self._futures[self._next].result()  # the campaign collects it with ready()
-        self._futures[entry.index] = self._pool.submit(_worker_judge, entry)
+            self._result(self._next)  # the campaign collects it with ready()
+        self._entries[entry.index] = entry
+        while True:
+            try:
+                self._futures[entry.index] = self._pool.submit(_worker_judge, entry)
+                return
+            except BrokenProcessPool:
+                self._restart()
 
     def _collect(self, wait: bool) -> list[StateJudgement]:
         done: list[StateJudgement] = []
@@ -148,9 +219,11 @@ class ProcessExecutor:
             future = self._futures[self._next]
             if not wait and not future.done():
                 break
-            done.append(future.result())
+            done.append(self._result(self._next))
             del self._futures[self._next]
+            del self._entries[self._next]
             self._next += 1
+            self._stalled = 0
         return done
 
     def ready(self) -> list[StateJudgement]:
@@ -164,3 +237,124 @@ class ProcessExecutor:
 
 
 ExecutorFactory = Callable[[OracleContext, list[str]], Executor]
+
+
+RAY_MISSING = (
+    "the ray executor needs Ray, which is not installed; install it with "
+    "pip install 'pifuzz_dsl[ray]' (or pip install 'ray>=2.9')"
+)
+
+
+def import_ray() -> Any:
+    """Ray, imported only when a Ray executor is asked for: it is an optional extra
+    (≈ 290 MB) and its import costs about a second, which no other command should pay."""
+    try:
+        import ray
+    except ImportError:
+        raise ExecutorError(RAY_MISSING) from None
+    return ray
+
+
+class _RayJudge:
+    """A Ray actor's body: like a process worker, it builds the adapter, policy and
+    operators once from the picklable factory and keeps them for every state."""
+
+    def __init__(self, factory: ContextFactory, oracles: list[str]) -> None:
+        _worker_init(factory, oracles)
+
+    def judge(self, entry: PoolEntry) -> StateJudgement:
+        return _worker_judge(entry)
+
+
+class RayExecutor:
+    """Ray actors fed by ``ray.util.ActorPool``, consumed in submission (= pool) order,
+    so the records are those of every other executor.
+
+    ``address`` None starts a local Ray with ``workers`` CPUs (no dashboard);
+    ``"auto"`` or ``"HOST:PORT"`` joins a running cluster, where the actors must be able
+    to import pifuzz and read the policy file at the same path. An actor that dies is
+    restarted by Ray (``max_restarts``) and its task retried: judging a state is a pure
+    function of the state, so a retry gives the same judgement. At most
+    ``2 × workers`` states are in flight, as with ``ProcessExecutor``."""
+
+    def __init__(
+        self,
+        factory: ContextFactory,
+        oracles: list[str],
+        workers: int,
+        address: str | None = None,
+        max_restarts: int = 3,
+    ) -> None:
+        ray = import_ray()
+        from ray.util import ActorPool
+
+        self._ray = ray
+        self.workers = workers
+        self._owns_ray = False
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "configure_logging": False,
+            }
+            if address is None:
+                kwargs["num_cpus"] = workers
+            else:
+                kwargs["address"] = address
+            try:
+                ray.init(**kwargs)
+            except (ConnectionError, RuntimeError, ValueError) as err:
+                raise ExecutorError(f"cannot start or join Ray ({err})") from None
+            self._owns_ray = True
+        actor_class = ray.remote(
+            num_cpus=1, max_restarts=max_restarts, max_task_retries=max_restarts
+        )(_RayJudge)
+        self._actors = [actor_class.remote(factory, oracles) for _ in range(workers)]
+        self._pool = ActorPool(self._actors)
+        self._in_flight = 0
+        self._done: list[StateJudgement] = []
+
+    def _get(self, timeout: float | None) -> StateJudgement:
+        ray = self._ray
+        try:
+            judgement: StateJudgement = self._pool.get_next(timeout=timeout)
+        except ray.exceptions.RayTaskError as err:
+            cause = getattr(err, "cause", None)
+            if isinstance(cause, PolicyCallError):
+                raise cause from None
+            raise
+        except ray.exceptions.RayActorError as err:
+            raise ExecutorError(
+                f"a Ray actor died and could not be restarted ({err}); every finished "
+                "record is kept"
+            ) from None
+        self._in_flight -= 1
+        return judgement
+
+    def submit(self, entry: PoolEntry) -> None:
+        if self._in_flight >= 2 * self.workers:
+            self._done.append(self._get(None))  # the campaign collects it with ready()
+        self._pool.submit(lambda actor, e: actor.judge.remote(e), entry)
+        self._in_flight += 1
+
+    def ready(self) -> list[StateJudgement]:
+        while self._in_flight:
+            try:
+                self._done.append(self._get(0))
+            except TimeoutError:
+                break
+        done, self._done = self._done, []
+        return done
+
+    def finish(self) -> list[StateJudgement]:
+        while self._in_flight:
+            self._done.append(self._get(None))
+        done, self._done = self._done, []
+        return done
+
+    def close(self) -> None:
+        for actor in self._actors:
+            self._ray.kill(actor)
+        self._actors = []
+        if self._owns_ray:
+            self._ray.shutdown()

@@ -1,0 +1,51 @@
+"""`pifuzz bench` runs end to end and writes the JSON it documents (no timing asserts:
+the machine is shared, so only the structure and the signs of the numbers are checked)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import typer
+from typer.testing import CliRunner
+
+from pifuzz_dsl.cli import bench_commands
+from pifuzz_dsl.engine.bench import BENCH_ORACLES
+
+
+def _app() -> typer.Typer:
+    app = typer.Typer()
+    bench_commands.register(app)
+    app.command("noop")(lambda: None)  # two commands, so `bench` is a sub-command
+    return app
+
+
+def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    done = CliRunner().invoke(_app(), ["bench", "--tiny", "--out", str(out)])
+    assert done.exit_code == 0, done.output
+    data = json.loads(out.read_text())
+    assert data["preset"] == "tiny"
+    ratios = data["ratios"]
+    expected = {f"highway.{o}.batched_over_plain" for o in BENCH_ORACLES} | {
+        "fuzzer.kdtree_over_scan",
+        "fuzzer.div0.kdtree_over_scan",
+        "fuzzer.div0_over_spec_thresh",
+        "executor.process2_over_serial",
+    }
+    assert expected <= set(ratios)
+    for name, value in ratios.items():
+        assert isinstance(value, float) and math.isfinite(value) and value > 0, name
+    highway = data["raw"]["oracles"]["highway"]
+    for oracle in BENCH_ORACLES:
+        entry = highway["oracles"][oracle]
+        assert entry["verdicts_agree"]
+        assert entry["batched_rollouts"] == entry["plain_rollouts"]
+    assert highway["overrides"] == {"oracle_budget": 10, "phi_seeds": 3}
+    fuzzer = data["raw"]["fuzzer"]["runs"]
+    assert fuzzer["div0.kdtree"]["same_pool_as_scan"]
+    assert all(run["same_bugs_as_serial"] for run in data["raw"]["executors"]["runs"].values())
+    machine = data["machine"]
+    assert machine["cpu_count"] >= 1 and machine["python"] and machine["torch"]
+    assert data["memory"]["peak_rss_mb"] > 0
