@@ -21,7 +21,12 @@ from pifuzz_dsl.engine.campaign import (
     campaign_metadata,
     resolve_oracles,
 )
-from pifuzz_dsl.engine.executors import ProcessExecutor
+from pifuzz_dsl.engine.executors import (
+    ExecutorError,
+    ProcessExecutor,
+    RayExecutor,
+    import_ray,
+)
 from pifuzz_dsl.engine.loading import (
     LoadError,
     SpecContextFactory,
@@ -29,8 +34,11 @@ from pifuzz_dsl.engine.loading import (
     load_spec_or_ir,
 )
 from pifuzz_dsl.engine.oracles import ORACLE_NAMES
+from pifuzz_dsl.engine.preflight import CHECKS, run_preflight
+from pifuzz_dsl.engine.resume import check_resume_inputs, plan_resume
 from pifuzz_dsl.engine.store import CampaignStore, StoreError
 from pifuzz_dsl.policies import POLICY_HELP, TRUST_PICKLE_HELP, PolicyLoadError, load_policy
+from pifuzz_dsl.policies.base import PolicyCallError
 
 console = Console()
 err_console = Console(stderr=True)
@@ -102,11 +110,38 @@ def summary_table(summary: dict[str, Any]) -> Table:
 
 def fuzz(
     spec: Annotated[
-        Path, typer.Argument(help="A .relax spec (compiled on the fly) or its IR (.json).")
-    ],
+        Path | None,
+        typer.Argument(
+            help="A .relax spec (compiled on the fly) or its IR (.json). With --resume: "
+            "optional (default: the campaign's IR copy), and it must be the same spec."
+        ),
+    ] = None,
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="New folder for the campaign's records.")
-    ],
+        Path | None, typer.Option("--out", "-o", help="New folder for the campaign's records.")
+    ] = None,
+    resume: Annotated[
+        Path | None,
+        typer.Option(
+            "--resume",
+            help="Continue the stopped or killed campaign in this folder (same spec, policy "
+            "and seed); --pool-size is the total, --time-limit this session's.",
+        ),
+    ] = None,
+    step_timeout: Annotated[
+        float,
+        typer.Option(
+            "--step-timeout",
+            help="Seconds per step of the horizon a rollout may take before it counts as "
+            "hung (recorded in errors.jsonl, the campaign goes on); 0 turns it off.",
+        ),
+    ] = 10.0,
+    no_preflight: Annotated[
+        bool, typer.Option("--no-preflight", help="Skip the health checks before fuzzing.")
+    ] = False,
+    skip_check: Annotated[
+        list[str] | None,
+        typer.Option("--skip-check", help="Skip one health check: " + ", ".join(CHECKS) + "."),
+    ] = None,
     policy: Annotated[
         str | None,
         typer.Option("--policy", "-p", help=POLICY_HELP + " Default: the spec's policy."),
@@ -126,7 +161,9 @@ def fuzz(
     pool_size: Annotated[
         int | None, typer.Option("--pool-size", help="Stop when the pool holds this many states.")
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Master seed: same seed, same bugs.")] = 0,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Master seed: same seed, same bugs (default 0).")
+    ] = None,
     plain: Annotated[
         bool,
         typer.Option("--plain", help="One rollout at a time (no batching); same verdicts, slower."),
@@ -147,7 +184,32 @@ def fuzz(
             "The bugs do not depend on it.",
         ),
     ] = 0,
+    executor_name: Annotated[
+        str | None,
+        typer.Option(
+            "--executor",
+            help="Where oracles run: serial (this process), process (--workers spawned "
+            "processes) or ray (--workers Ray actors; pip install 'pifuzz_dsl[ray]'). "
+            "Default: process if --workers is given, else serial; process and ray without "
+            "--workers use 2. The bugs do not depend on it.",
+        ),
+    ] = None,
+    address: Annotated[
+        str | None,
+        typer.Option(
+            "--address",
+            help="With --executor ray: join this Ray cluster (auto or HOST:PORT) instead of "
+            "starting a local one.",
+        ),
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live progress display.")] = False,
+    alpha: Annotated[
+        float | None,
+        typer.Option(
+            "--alpha",
+            help="Significance level of mmbugsound, in (0, 1); overrides the spec's `alpha`.",
+        ),
+    ] = None,
 ) -> None:
     """Fuzz a policy: grow a pool of diverse test states and judge each with the oracles.
 
@@ -162,16 +224,52 @@ def fuzz(
         raise fail("--pool-size must be at least 1")
     if time_limit is not None and time_limit <= 0:
         raise fail("--time-limit must be positive")
-    if seed < 0:
+    if seed is not None and seed < 0:
         raise fail("--seed must be non-negative")
+    if step_timeout < 0:
+        raise fail("--step-timeout must be 0 (off) or positive")
+    if resume is None and (spec is None or out is None):
+        raise fail("give a spec and --out FOLDER, or --resume FOLDER")
+    if resume is not None and out is not None and out.resolve() != resume.resolve():
+        raise fail("--out and --resume name different folders; --resume alone is enough")
+    skipped = set(skip_check or ())
+    for name in sorted(skipped - set(CHECKS)):
+        raise fail(f"unknown --skip-check {name!r}; choose from {', '.join(CHECKS)}")
     if workers < 0:
         raise fail("--workers must be 0 or more")
+    executor_name = executor_name or ("process" if workers else "serial")
+    if executor_name not in ("serial", "process", "ray"):
+        raise fail(f"unknown --executor {executor_name!r}; choose serial, process or ray")
+    if executor_name != "serial" and not workers:
+        workers = 2
+    if address is not None and executor_name != "ray":
+        raise fail("--address needs --executor ray")
+    if executor_name == "ray":
+        try:
+            import_ray()
+        except ExecutorError as err:
+            raise fail(str(err)) from None
+    if alpha is not None and not 0.0 < alpha < 1.0:
+        raise fail("--alpha must lie strictly between 0 and 1")
     allowed = DEFAULT_ALLOWED_PREFIXES + tuple(allow_adapter_module or ())
+    records = None
     try:
-        loaded = load_spec_or_ir(spec, allowed)
+        if resume is not None:
+            plan = plan_resume(resume, spec, None)
+            recorded = plan.meta["options"]
+            allowed += tuple(recorded.get("allowed_adapter_modules") or ())
+            if alpha is None:
+                alpha = recorded.get("alpha")
+            loaded, spec_name, out = plan.loaded, plan.spec_source, resume
+        else:
+            assert spec is not None and out is not None
+            loaded, spec_name = load_spec_or_ir(spec, allowed), str(spec)
         compiled = loaded.compiled
         adapter = instantiate_adapter(compiled.adapter, compiled.adapter_kwargs, allowed)
-        policy_source = _resolve_policy(policy, compiled, str(spec))
+        if resume is not None and policy is None:
+            policy_source = str(plan.meta["policy"]["source"])
+        else:
+            policy_source = _resolve_policy(policy, compiled, spec_name)
         loaded_policy = load_policy(
             policy_source,
             adapter.observation_space,
@@ -179,24 +277,62 @@ def fuzz(
             trust_pickle=trust_pickle,
         )
         oracles = resolve_oracles(oracle.split(",") if oracle else None, adapter)
+        if resume is not None:
+            check_resume_inputs(
+                plan.meta, loaded_policy, seed, oracles if oracle else None, plain or None
+            )
+            oracles, seed = list(plan.meta["oracles"]), int(plan.meta["master_seed"])
+            plain = not bool(plan.meta["options"].get("batched", True))
         options = CampaignOptions(
             oracles=oracles,
-            master_seed=seed,
+            master_seed=seed or 0,
             time_limit=time_limit,
             pool_size=pool_size,
             batched=not plain,
+            alpha=alpha,
+            step_timeout=step_timeout or None,
         )
-        meta = campaign_metadata(compiled, options, loaded_policy, str(spec), policy_source)
-        meta["options"]["allowed_adapter_modules"] = list(allow_adapter_module or ())
-        store = CampaignStore.create(out, meta, loaded.ir)
-    except (LoadError, PolicyLoadError, CampaignError, StoreError) as err:
+        if not no_preflight:
+            problems = run_preflight(
+                compiled,
+                adapter,
+                loaded_policy,
+                options.master_seed,
+                skipped,
+                step_timeout=options.step_timeout,
+            )
+            if problems:
+                hint = "skip a check with --skip-check NAME, or all with --no-preflight"
+                raise CampaignError("; ".join(p.render() for p in problems) + f" ({hint})")
+        if resume is not None:
+            store, records = CampaignStore.reopen(resume)
+        else:
+            meta = campaign_metadata(compiled, options, loaded_policy, spec_name, policy_source)
+            meta["options"]["allowed_adapter_modules"] = list(allow_adapter_module or ())
+            store = CampaignStore.create(out, meta, loaded.ir)
+    except (LoadError, PolicyLoadError, PolicyCallError, CampaignError, StoreError) as err:
         raise fail(str(err)) from None
 
     executor = None
-    if workers:
+    if executor_name != "serial":
+        if Path(policy_source).exists():  # workers (Ray's too) may run in another folder
+            policy_source = str(Path(policy_source).resolve())
         factory = SpecContextFactory(loaded.ir, allowed, policy_source, trust_pickle, options)
-        executor = ProcessExecutor(factory, options.oracles, workers)
+        try:
+            if executor_name == "ray":
+                executor = RayExecutor(factory, options.oracles, workers, address)
+            else:
+                executor = ProcessExecutor(factory, options.oracles, workers)
+        except ExecutorError as err:
+            store.close()
+            raise fail(str(err)) from None
     campaign = Campaign(compiled, adapter, loaded_policy, options, store, executor=executor)
+    if records is not None:
+        try:
+            campaign.restore(records)
+        except (KeyError, TypeError, ValueError, CampaignError) as err:
+            store.close()
+            raise fail(f"{resume}: cannot restore the campaign's records ({err})") from None
     limit = " · ".join(
         part
         for part in (
@@ -239,6 +375,9 @@ def fuzz(
 
                 summary = campaign.run(on_live)
                 live.update(_progress_table(campaign.progress(), limit))
+    except (PolicyCallError, ExecutorError) as err:
+        # Every record written so far is kept; the message names the policy or the workers.
+        raise fail(f"{err}; the campaign stopped (continue it with --resume {out})") from None
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

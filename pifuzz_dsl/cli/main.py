@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import typer
 
-from pifuzz_dsl.cli import engine_commands, lang_commands, report_commands, search_commands
+from pifuzz_dsl.cli import (
+    bench_commands,
+    engine_commands,
+    lang_commands,
+    report_commands,
+    search_commands,
+)
 
 app = typer.Typer(
     name="pifuzz",
@@ -32,6 +38,7 @@ lang_commands.register(app)
 engine_commands.register(app)
 report_commands.register(app)
 search_commands.register(app)
+bench_commands.register(app)
 
 
 def run() -> None:

@@ -61,8 +61,10 @@ def report(
     ] = None,
     fmt: Annotated[str, typer.Option("--format", help="Report format: md or html.")] = "md",
 ) -> None:
-    """Print the per-oracle bug table and write a report with the bugs-vs-pool-size plot
-    (the paper's Figure 3)."""
+    """Print the bug tables and write report.md with the bugs-vs-pool-size plot.
+
+    The plot is the paper's Figure 3: cumulative unique bugs per oracle against pool
+    size; several folders are aggregated as repeated runs (mean ± std)."""
     from pifuzz_dsl.reports.report import FIGURE_FILE, write_report
     from pifuzz_dsl.reports.runs import ReportError, read_run
     from pifuzz_dsl.reports.table import (
@@ -128,8 +130,10 @@ def replay(
     ] = False,
     trust_pickle: Annotated[bool, typer.Option("--trust-pickle", help=TRUST_PICKLE_HELP)] = False,
 ) -> None:
-    """Re-run a recorded bug from its record and the campaign folder alone; exit 0 when
-    the verdict reproduces, 1 when it does not (with --all: when any does not)."""
+    """Re-run a recorded bug from its record and the campaign folder alone.
+
+    Exit 0 when the verdict reproduces, 1 when it does not (with --all: when any record
+    does not), 2 on a usage error."""
     from pifuzz_dsl.reports.bug_replay import (
         ReplayUsageError,
         bugs_file,

@@ -54,8 +54,11 @@ def search(
     ] = None,
     trust_pickle: Annotated[bool, typer.Option("--trust-pickle", help=TRUST_PICKLE_HELP)] = False,
 ) -> None:
-    """Search each failing (state, seed) of the campaign for a winning action sequence and
-    count the failures shown avoidable, proven unavoidable, and undecided."""
+    """Count how many of a campaign's failures were avoidable, by bounded search.
+
+    Each failing (state, seed) is searched for a winning action sequence; the result is
+    shown avoidable (a sequence found and replayed), proven unavoidable (the whole space
+    searched) or undecided within the budget."""
     from pifuzz_dsl.engine.adapter import SearchBudget
     from pifuzz_dsl.engine.oracles import ORACLE_NAMES
     from pifuzz_dsl.engine.search import (

@@ -6,6 +6,12 @@ Algorithm 2 is written), so a campaign stopped by its time limit or by Ctrl-C ha
 verdict for every pool state it kept, and bugs can be plotted against pool size
 (paper Fig. 3). The pool record of a state is written after its bugs: it marks the state
 as complete.
+
+Faults: a pool state whose oracle rollouts raised or hung gets an ``errors.jsonl`` record
+per aborted oracle (written, like its bugs, before its pool record) and no verdict from
+that oracle; a fuzzer trial whose walk raised or hung is recorded and adds nothing.
+Resuming (``restore``) rebuilds every counter from the kept records, so a killed and
+resumed deterministic campaign writes the same records as one that never stopped.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from pifuzz_dsl import __version__
 from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch
 from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE, DuplicateFilter
 from pifuzz_dsl.engine.executors import Executor, SerialExecutor, StateJudgement
+from pifuzz_dsl.engine.faults import deadline, describe
 from pifuzz_dsl.engine.fuzzer import Fuzzer, FuzzSettings, PoolEntry
 from pifuzz_dsl.engine.oracles import (
     ORACLE_NAMES,
@@ -33,6 +40,7 @@ from pifuzz_dsl.engine.oracles import (
 )
 from pifuzz_dsl.engine.rollout import Rollouts
 from pifuzz_dsl.engine.store import CampaignStore
+from pifuzz_dsl.policies.base import PolicyCallError
 
 
 class CampaignError(Exception):
@@ -49,6 +57,10 @@ class CampaignOptions:
     chunk: int = 64
     batched: bool = True
     dedup_tolerance: float = DEFAULT_TOLERANCE
+    step_timeout: float | None = None
+    """Seconds per step of the horizon before a rollout counts as hung (None: no limit)."""
+    alpha: float | None = None
+    """MMBugSound's significance level; ``None`` keeps the spec's ``alpha`` setting."""
 
 
 def available_oracles(adapter: EnvAdapter) -> list[str]:
@@ -84,7 +96,9 @@ def build_oracle_context(
         adapter.max_steps = int(s.max_steps)
     return OracleContext(
         adapter=adapter,
-        rollouts=Rollouts(adapter, policy.act, batched=options.batched),
+        rollouts=Rollouts(
+            adapter, policy.act, batched=options.batched, step_timeout=options.step_timeout
+        ),
         relaxations=list(compiled.relaxations),
         unrelaxations=list(compiled.unrelaxations),
         helpers=adapter.helpers(),
@@ -93,6 +107,8 @@ def build_oracle_context(
             phi_seeds=s.phi_seeds,
             truncation=s.truncation,
             chunk=options.chunk if options.batched else 1,
+            alpha=options.alpha if options.alpha is not None else getattr(s, "alpha", 0.05),
+            confirm_seeds=getattr(s, "confirm_seeds", 100),
         ),
         master_seed=options.master_seed,
     )
@@ -135,6 +151,11 @@ class Campaign:
     worker_steps: int = 0
     _stop_requested: str | None = None
     _bug_count: int = 0
+    env_errors: Counter[str] = field(default_factory=Counter)
+    """Environment faults by oracle (``fuzzer`` for walks)."""
+    resumed_from: int | None = None
+    """Pool size the campaign was resumed at (None: never resumed)."""
+    _elapsed_offset: float = 0.0
 
     def __post_init__(self) -> None:
         s = self.compiled.settings
@@ -157,6 +178,54 @@ class Campaign:
         """Ask the campaign to stop after the state it is judging (signal-safe)."""
         self._stop_requested = reason
 
+    def restore(self, records: dict[str, list[dict[str, Any]]]) -> None:
+        """Continue from a repaired folder's records (``CampaignStore.reopen``): the
+        fuzzer's pool and trial counter, bug ids and duplicate filter, every tally.
+
+        The fuzzer restarts at the trial after the last kept pool state's: later trials
+        added nothing or were interrupted, and being deterministic they run again the
+        same way."""
+        pool, bugs, errors = records["pool"], records["bugs"], records["errors"]
+        entries = [
+            PoolEntry(
+                index=r["index"],
+                state=self.adapter.state_from_json(r["state"]),
+                vector=np.asarray(r["vector"], dtype=np.float64),
+                seed=r["seed"],
+                origin=r["origin"],
+                walk=r["walk"],
+                walk_actions=r["walk_actions"],
+                trial=r["trial"],
+                counts_before=dict(r.get("counts_before") or {}),
+            )
+            for r in pool
+        ]
+        self.fuzzer.restore(entries, entries[-1].trial + 1 if entries else 0)
+        for r in pool:
+            judged = r.get("judgement") or {}
+            for name, flagged in r["verdicts"].items():
+                if name not in self.tallies:
+                    raise CampaignError(f"the campaign's records name an unknown oracle {name!r}")
+                tally = self.tallies[name]
+                tally.states += 1
+                tally.flagged_states += bool(flagged)
+                tally.seconds += float((r.get("oracle_seconds") or {}).get(name, 0.0))
+            self.rejections.update(judged.get("rejections") or {})
+            self.worker_rollouts += int(judged.get("rollouts", 0))
+            self.worker_steps += int(judged.get("steps", 0))
+        for bug in bugs:
+            tally = self.tallies[bug["oracle"]]
+            tally.bugs += 1
+            tally.unique_bugs += bool(bug["unique"])
+            if bug["unique"]:
+                self.dedup._first[bug["identity"]] = bug["id"]
+        self.env_errors.update(e["oracle"] or "fuzzer" for e in errors)
+        self._bug_count = len(bugs)
+        self.judged = len(pool)
+        self.resumed_from = len(pool)
+        stamps = [r.get("elapsed_s", 0.0) for r in (pool[-1:] + bugs[-1:] + errors[-1:])]
+        self._elapsed_offset = max([0.0, *stamps])
+
     def _should_stop(self) -> str | None:
         if self._stop_requested:
             return self._stop_requested
@@ -165,12 +234,42 @@ class Campaign:
             return "pool-size"
         if o.max_trials is not None and self.fuzzer.stats.trials >= o.max_trials:
             return "max-trials"
-        if o.time_limit is not None and self.elapsed() >= o.time_limit:
+        if o.time_limit is not None and self.elapsed() - self._elapsed_offset >= o.time_limit:
             return "time-limit"
         return None
 
     def elapsed(self) -> float:
-        return time.monotonic() - self._started
+        """Campaign time: earlier sessions' (before a resume) plus this one's."""
+        return self._elapsed_offset + time.monotonic() - self._started
+
+    def _trial(self) -> PoolEntry | None:
+        """One fuzzer trial; a walk whose environment raises or hangs is recorded and
+        adds nothing (policy errors propagate: they are the user's to fix)."""
+        number = self.fuzzer.stats.trials
+        timeout = self.options.step_timeout
+        limit = None if timeout is None else timeout * (self.fuzzer.settings.walk_length + 2)
+        try:
+            with deadline(limit):
+                return self.fuzzer.trial()
+        except PolicyCallError:
+            raise
+        except Exception as err:
+            kind, text = describe(err)
+            self.fuzzer.stats.trials = number + 1
+            self.env_errors["fuzzer"] += 1
+            if self.store is not None:
+                self.store.add_error(
+                    {
+                        "pool_index": None,
+                        "trial": number,
+                        "oracle": None,
+                        "phase": "fuzzer",
+                        "kind": kind,
+                        "error": text,
+                        "elapsed_s": round(self.elapsed(), 3),
+                    }
+                )
+            return None
 
     # -- the loop ------------------------------------------------------------------------
     def run(self, on_progress: Callable[[Progress], None] | None = None) -> dict[str, Any]:
@@ -180,7 +279,7 @@ class Campaign:
             if reason:
                 self.stopped_by = reason
                 break
-            entry = self.fuzzer.trial()
+            entry = self._trial()
             if entry is not None:
                 self.executor.submit(entry)
             for judgement in self.executor.ready():
@@ -204,17 +303,38 @@ class Campaign:
                 tally.flagged_states += 1
         for finding in judgement.findings:
             self._record_bug(finding, entry)
+        for error in judgement.errors:
+            self.env_errors[error["oracle"]] += 1
+            if self.store is not None:
+                self.store.add_error(
+                    {
+                        "pool_index": entry.index,
+                        "trial": entry.trial,
+                        "phase": "oracle",
+                        **error,
+                        "elapsed_s": round(self.elapsed(), 3),
+                    }
+                )
         self.rejections.update(judgement.rejections)
         self.worker_rollouts += judgement.rollouts
         self.worker_steps += judgement.steps
         self.judged += 1
         if self.store is not None:
-            self.store.add_pool_state(self.pool_record(entry, judgement.verdicts))
+            record = self.pool_record(entry, judgement.verdicts)
+            record["judgement"] = {
+                "rollouts": judgement.rollouts,
+                "steps": judgement.steps,
+                "rejections": dict(sorted(judgement.rejections.items())),
+                "errors": len(judgement.errors),
+            }
+            record["oracle_seconds"] = {k: round(v, 6) for k, v in judgement.seconds.items()}
+            self.store.add_pool_state(record)
 
     def pool_record(self, entry: PoolEntry, verdicts: dict[str, bool]) -> dict[str, Any]:
         return {
             "index": entry.index,
             "trial": entry.trial,
+            "counts_before": entry.counts_before,
             "origin": entry.origin,
             "walk": entry.walk,
             "walk_actions": entry.walk_actions,
@@ -299,6 +419,11 @@ class Campaign:
             "rollout_steps": self.worker_steps,
             "rollouts_per_s": round(progress.rollouts_per_s, 1),
             "rejections": dict(sorted(self.rejections.items())),
+            "environment_errors": {
+                "total": sum(self.env_errors.values()),
+                "by_oracle": dict(sorted(self.env_errors.items())),
+            },
+            "resumed_from_pool_size": self.resumed_from,
             "oracles": {
                 name: {
                     "bugs": t.bugs,
@@ -321,7 +446,7 @@ def _outcomes(finding: Finding) -> dict[str, Any]:
         return out
     return {
         key: ev[key]
-        for key in ("p_phi", "witness_p_phi", "p_star_per_seed", "p_star_exact")
+        for key in ("p_phi", "witness_p_phi", "p_value", "p_star_per_seed", "p_star_exact")
         if key in ev
     }
 
@@ -360,5 +485,6 @@ def campaign_metadata(
             "batched": options.batched,
             "chunk": options.chunk,
             "dedup_tolerance": options.dedup_tolerance,
+            "alpha": options.alpha,
         },
     }
