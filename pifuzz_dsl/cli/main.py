@@ -30,6 +30,7 @@ app = typer.Typer(
         "pifuzz fuzz IR --out DIR;  pifuzz report DIR;  pifuzz replay DIR/bugs.jsonl --index 0"
     ),
     no_args_is_help=True,
+    rich_markup_mode="markdown",
     pretty_exceptions_enable=False,
     add_completion=False,
 )
