@@ -84,6 +84,11 @@ class ReplayAdapter(EnvAdapter):
     """How many points the terrain has, in a view and in a recipe."""
     probe_action: ClassVar[Any]
     """The action of the probe step past a prefix (no-op / zero torque)."""
+    batch_policy_calls: ClassVar[bool] = True
+    """Whether ``rollout_batch`` asks the policy for all live runs in one call. A torch
+    network's output for one observation can differ by ~1e-7 with the batch's size; a
+    domain whose dynamics amplify that (continuous actions into contacts) sets this to
+    False, so that batched runs equal one-at-a-time runs and every bug replays."""
 
     def __init__(self) -> None:
         self._env = self.env_class()
@@ -318,7 +323,10 @@ class ReplayAdapter(EnvAdapter):
         for step in range(self.max_steps):
             if not live:
                 break
-            actions = act(np.stack([workers[i].observe() for i in live]))
+            if self.batch_policy_calls:
+                actions = act(np.stack([workers[i].observe() for i in live]))
+            else:
+                actions = [act(workers[i].observe()[None])[0] for i in live]
             still = []
             for i, action in zip(live, actions, strict=True):
                 result = workers[i].step(action)

@@ -136,6 +136,9 @@ class BipedalWalkerAdapter(ReplayAdapter):
     json_model = _StateJSON
     env_name = "BipedalWalker"
     body = "walker"
+    # Measured: actions differing by 7e-7 between batch sizes 1 and 16 turned a won run into
+    # a fall at step 421, so the policy is asked one observation at a time.
+    batch_policy_calls = False
     terrain_points = TERRAIN_LENGTH
     probe_action = PROBE_ACTION
 

@@ -225,3 +225,27 @@ def test_rollout_batch_equals_single_rollouts(adapter: BipedalWalkerAdapter) -> 
     assert batched == single
     assert [run.outcome for run in batched] == [Outcome.TRUNCATED, Outcome.FAILURE]
     assert [run.steps for run in batched] == [adapter.max_steps, 1]
+
+
+def batch_sensitive_walker(obs: np.ndarray) -> np.ndarray:
+    """``linear_walker`` plus a nudge that grows with the batch: an exaggerated stand-in
+    for a torch network, whose output for one observation moves ~1e-7 with batch size."""
+    return (linear_walker(obs) + np.float32(1e-3) * (len(obs) - 1)).astype(np.float32)
+
+
+def test_rollout_batch_does_not_depend_on_how_the_policy_batches(
+    adapter: BipedalWalkerAdapter,
+) -> None:
+    """Measured on the shipped PPO: a witness won in a batch of 16 fell at step 421 when
+    replayed alone. The adapter therefore asks the policy one observation at a time."""
+    from pifuzz_dsl.engine.rollout import single_rollout
+
+    assert BipedalWalkerAdapter.batch_policy_calls is False
+    states = [load(adapter, "walking"), load(adapter, "walking"), load(adapter, "before_fall")]
+    seeds = [0, 1, 2]
+    batched = adapter.rollout_batch(states, seeds, batch_sensitive_walker)
+    single = [
+        single_rollout(adapter, batch_sensitive_walker, s, r)
+        for s, r in zip(states, seeds, strict=True)
+    ]
+    assert batched == single
