@@ -275,16 +275,24 @@ class OpChecker:
         self.bind(Sym(s.name, "param", t, s.pos))
         return {"k": "param", "name": s.name, "dist": dist, "src": src(self.file, s.pos)}
 
+    def collection(self, node: Any, keyword: str) -> tuple[Any, Any, Any] | None:
+        """``(type info, IR, element type)`` of the collection a `pick` or `for` ranges
+        over, or None after reporting why it is not a set or list."""
+        r = self.expr(node)
+        if r is None:
+            return None
+        ti, coll_ir = r
+        if not isinstance(ti.type, (SetType, ListType)):
+            self.err("RLX203", f"`{keyword}` needs a set or list, `{self.text_of(node.pos)}` "
+                     f"is {type_name(ti.type)}", node.pos)
+            return None
+        return ti, coll_ir, ti.type.element
+
     def pick(self, s: ast.PickStmt) -> dict[str, Any] | None:
-        coll = self.expr(s.coll)
+        coll = self.collection(s.coll, "pick")
         if coll is None:
             return None
-        ti, coll_ir = coll
-        if not isinstance(ti.type, (SetType, ListType)):
-            self.err("RLX203", f"`pick` needs a set or list, `{self.text_of(s.coll.pos)}` is "
-                     f"{type_name(ti.type)}", s.coll.pos)
-            return None
-        elem = ti.type.element
+        ti, coll_ir, elem = coll
         sym = Sym(s.name, "pick", elem, s.pos, key=f"{ti.key}[*]" if ti.key else None,
                   coll_ir=coll_ir)
         if not self.bind(sym):
@@ -481,15 +489,10 @@ class OpChecker:
 
     def for_effect(self, e: ast.ForEffect, loop_filter: Any, in_loop: bool
                    ) -> dict[str, Any] | None:
-        r = self.expr(e.coll)
-        if r is None:
+        coll = self.collection(e.coll, "for")
+        if coll is None:
             return None
-        ti, coll_ir = r
-        if not isinstance(ti.type, (SetType, ListType)):
-            self.err("RLX203", f"`for` needs a set or list, `{self.text_of(e.coll.pos)}` is "
-                     f"{type_name(ti.type)}", e.coll.pos)
-            return None
-        elem = ti.type.element
+        ti, coll_ir, elem = coll
         scalar = not isinstance(elem, (RecordType, ListType, SetType))
         sym = Sym(e.var, "loop", elem, e.pos, key=f"{ti.key}[*]" if ti.key else None,
                   coll_ir=coll_ir, scalar_loop=scalar)
