@@ -175,13 +175,23 @@ class StateEvaluation:
         *,
         stop_at_first: bool,
     ) -> tuple[list[tuple[int, Candidate, list[Run]]], int]:
-        """Candidates (in order) whose runs under ``seeds`` satisfy ``accept``."""
+        """Candidates (in order) whose runs under ``seeds`` satisfy ``accept``.
+
+        A search that stops at its first hit grows its batches 1, 2, 4, … up to the
+        chunk: a full chunk of 64 would run up to 63 candidates past an early hit, more
+        work than the one-at-a-time loop does, while the doubling wastes at most as many
+        runs as it needed. Batch sizes never change the verdict: candidates are judged
+        in stream order either way."""
         hits: list[tuple[int, Candidate, list[Run]]] = []
         chunk = max(1, self.ctx.settings.chunk)
+        size = 1 if stop_at_first else chunk
         tried = 0
-        for start in range(0, len(stream), chunk):
-            items = [(k, c) for k, c in stream.chunk(start, chunk) if isinstance(c, Candidate)]
-            tried = min(start + chunk, len(stream))
+        start = 0
+        while start < len(stream):
+            items = [(k, c) for k, c in stream.chunk(start, size) if isinstance(c, Candidate)]
+            tried = min(start + size, len(stream))
+            start += size
+            size = min(chunk, size * 2)
             requests = [((direction, k), c.state, seed) for k, c in items for seed in seeds]
             runs = self.runs(requests)
             n = len(seeds)

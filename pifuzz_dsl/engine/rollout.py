@@ -105,7 +105,10 @@ class Rollouts:
             raise ValueError("states and seeds differ in length")
         if not states:
             return []
-        if self.batched:
+        if self.batched and len(states) > 1:
+            # A batch of one goes the single path: same run (the adapter contract), and
+            # a batched simulator's fixed cost per call (≈ 3× a single Highway run) buys
+            # nothing there. Stop-at-first scans start with batches of one.
             with deadline(self._limit()):
                 runs = self.adapter.rollout_batch(list(states), list(seeds), self.act)  # type: ignore[attr-defined]
         else:
