@@ -10,8 +10,9 @@ both sides alike and the *ratios* stay meaningful even when the raw seconds do n
   verdicts of both paths are compared too;
 - fuzzer: seconds per added pool state at the spec's DIV_THRESH and at 0, with the
   KD-tree index and with the published implementation's full-pool scan;
-- executors: the same small Highway campaign with ``serial``, ``process`` (2 workers)
-  and ``ray`` (2 actors, if Ray is installed), start-up included;
+- executors: the same small campaign per domain (Highway, and LunarLander with small
+  budgets) with ``serial``, ``process`` (2 workers) and ``ray`` (2 actors, if Ray is
+  installed), with and without start-up;
 - memory: peak resident set size (``getrusage``) and the peak Python heap of a short
   traced pass (``tracemalloc``, kept apart because tracing slows everything down).
 
@@ -70,8 +71,9 @@ class BenchSizes:
     """States the fuzzer adds at the spec's DIV_THRESH (Highway)."""
     fuzzer_added_div0: int
     """States the fuzzer adds at DIV_THRESH 0 (Highway)."""
-    executor_pool: int
-    """Pool size of the executor comparison's Highway campaign."""
+    executor_pools: dict[str, int]
+    """Pool size of the executor comparison's campaign, per domain (the domain's
+    ``overrides`` apply there too)."""
     workers: int = 2
     domains: tuple[str, ...] = ("highway", "lunar_lander", "bipedal_walker")
     executors: tuple[str, ...] = ("serial", "process", "ray")
@@ -87,7 +89,7 @@ QUICK = BenchSizes(
     },
     fuzzer_added=120,
     fuzzer_added_div0=1000,
-    executor_pool=30,
+    executor_pools={"highway": 30, "lunar_lander": 6},
 )
 FULL = BenchSizes(
     name="full",
@@ -99,7 +101,7 @@ FULL = BenchSizes(
     },
     fuzzer_added=250,
     fuzzer_added_div0=10000,
-    executor_pool=60,
+    executor_pools={"highway": 60, "lunar_lander": 12, "bipedal_walker": 4},
 )
 TINY = BenchSizes(
     name="tiny",
@@ -107,7 +109,7 @@ TINY = BenchSizes(
     overrides={"highway": {"oracle_budget": 10, "phi_seeds": 3}},
     fuzzer_added=10,
     fuzzer_added_div0=50,
-    executor_pool=3,
+    executor_pools={"highway": 3},
     domains=("highway",),
     executors=("serial", "process"),
 )
@@ -134,6 +136,8 @@ def _locate(relative: str) -> Path | None:
 
 
 def _load(domain: Domain, overrides: dict[str, int]) -> tuple[Any, Any, Any]:
+    from pifuzz_dsl.compiler.compile import ir_hash
+    from pifuzz_dsl.compiler.runtime import load_ir
     from pifuzz_dsl.engine.loading import instantiate_adapter, load_spec_or_ir
     from pifuzz_dsl.policies import load_policy
 
@@ -141,9 +145,11 @@ def _load(domain: Domain, overrides: dict[str, int]) -> tuple[Any, Any, Any]:
     assert spec is not None and policy is not None
     compiled = load_spec_or_ir(spec).compiled
     if overrides:
-        compiled = dataclasses.replace(
-            compiled, settings=compiled.settings.model_copy(update=overrides)
-        )
+        # Through the IR, so that worker processes (which rebuild from the IR) judge
+        # with the same overridden settings as this process.
+        ir = {**compiled.ir, "settings": {**compiled.ir["settings"], **overrides}}
+        ir["ir_hash"] = ir_hash(ir)
+        compiled = load_ir(ir)
     adapter = instantiate_adapter(compiled.adapter, compiled.adapter_kwargs)
     loaded = load_policy(str(policy), adapter.observation_space, adapter.action_space)
     return compiled, adapter, loaded
@@ -279,25 +285,35 @@ def bench_fuzzer(sizes: BenchSizes, seed: int, result: BenchResult, step: Step) 
     result.raw["fuzzer"] = raw
 
 
-def bench_executors(sizes: BenchSizes, seed: int, result: BenchResult, step: Step) -> None:
-    """One small Highway campaign per executor; the records must agree. Two times each:
-    ``seconds`` from creating the executor to the last record (what a user waits for) and
-    ``seconds_warm``, the campaign alone after the workers have started and judged one
-    warm-up state (what a long campaign converges to)."""
+def bench_executors(
+    domain: Domain, sizes: BenchSizes, seed: int, result: BenchResult, step: Step
+) -> None:
+    """One small campaign of ``domain`` per executor; the records must agree. Two times
+    each: ``seconds`` from creating the executor to the last record (what a user waits
+    for) and ``seconds_warm``, the campaign alone after every worker has started and
+    judged a warm-up state (what a long campaign converges to). The warm-up submits one
+    state per worker at once: a process pool starts its workers on demand, so a single
+    warm-up state would leave the second worker's start-up inside the timed campaign."""
     from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
     from pifuzz_dsl.engine.campaign import Campaign, CampaignOptions, available_oracles
     from pifuzz_dsl.engine.executors import ProcessExecutor, RayExecutor
     from pifuzz_dsl.engine.loading import SpecContextFactory
 
-    domain = DOMAINS[0]
-    compiled, adapter, policy = _load(domain, {})
+    overrides = sizes.overrides.get(domain.name, {})
+    compiled, adapter, policy = _load(domain, overrides)
+    pool_size = sizes.executor_pools[domain.name]
     oracles = available_oracles(adapter)
-    options = CampaignOptions(oracles=oracles, master_seed=seed, pool_size=sizes.executor_pool)
+    options = CampaignOptions(oracles=oracles, master_seed=seed, pool_size=pool_size)
     policy_path = str(_locate(domain.policy))
-    raw: dict[str, Any] = {"pool_size": sizes.executor_pool, "oracles": oracles, "runs": {}}
+    raw: dict[str, Any] = {
+        "pool_size": pool_size,
+        "oracles": oracles,
+        "overrides": overrides,
+        "runs": {},
+    }
     outcomes: dict[str, Any] = {}
-    warm_up = _fuzzer(compiled, adapter, policy, seed)
-    _grow(warm_up, 1, 10)
+    warm_up = _fuzzer(compiled, adapter, policy, seed + 1)
+    _grow(warm_up, sizes.workers, 200 * sizes.workers)
     for name in sizes.executors:
         if name == "ray":
             try:
@@ -307,7 +323,7 @@ def bench_executors(sizes: BenchSizes, seed: int, result: BenchResult, step: Ste
                     "ray is not installed (pip install 'pifuzz_dsl[ray]')"
                 )
                 continue
-        step(f"executors: {name}")
+        step(f"executors: {domain.name}, {name}")
         factory = SpecContextFactory(
             compiled.ir, DEFAULT_ALLOWED_PREFIXES, policy_path, False, options
         )
@@ -319,8 +335,7 @@ def bench_executors(sizes: BenchSizes, seed: int, result: BenchResult, step: Ste
             executor = RayExecutor(factory, oracles, sizes.workers)
         try:
             if executor is not None:
-                executor.submit(warm_up.pool[0])
-                executor.finish()
+                executor.warm_up(list(warm_up.pool[: sizes.workers]))
             startup = time.perf_counter() - started
             campaign = Campaign(compiled, adapter, policy, options, None, executor=executor)
             summary = campaign.run()
@@ -338,19 +353,17 @@ def bench_executors(sizes: BenchSizes, seed: int, result: BenchResult, step: Ste
             "seconds_warm": round(elapsed - startup, 4),
             "rollouts": summary["rollouts"],
         }
-    serial = raw["runs"]["serial"]["seconds"]
-    for name in raw["runs"]:
-        raw["runs"][name]["same_bugs_as_serial"] = outcomes[name] == outcomes["serial"]
+    runs = raw["runs"]
+    for name in runs:
+        runs[name]["same_bugs_as_serial"] = outcomes[name] == outcomes["serial"]
         if name != "serial":
-            label = "process" if name == "process" else "ray"
-            result.ratios[f"executor.{label}{sizes.workers}_over_serial"] = _ratio(
-                serial, raw["runs"][name]["seconds"]
-            )
-            result.ratios[f"executor.{label}{sizes.workers}_over_serial_warm"] = _ratio(
-                raw["runs"]["serial"]["seconds_warm"], raw["runs"][name]["seconds_warm"]
+            key = f"executor.{domain.name}.{name}{sizes.workers}_over_serial"
+            result.ratios[key] = _ratio(runs["serial"]["seconds"], runs[name]["seconds"])
+            result.ratios[f"{key}_warm"] = _ratio(
+                runs["serial"]["seconds_warm"], runs[name]["seconds_warm"]
             )
     adapter.close()
-    result.raw["executors"] = raw
+    result.raw.setdefault("executors", {})[domain.name] = raw
 
 
 def _ratio(slow: float, fast: float) -> float:
@@ -390,7 +403,11 @@ def plan(sizes: BenchSizes) -> list[str]:
 def count_steps(sizes: BenchSizes) -> int:
     """Progress steps, for a progress bar's total."""
     domains = [d for d in DOMAINS if d.name in sizes.domains]
-    return len(domains) * 2 * len(BENCH_ORACLES) + 1 + 4 + len(sizes.executors)
+    executor_domains = [d for d in domains if d.name in sizes.executor_pools]
+    return (
+        len(domains) * 2 * len(BENCH_ORACLES) + 1 + 4
+        + len(executor_domains) * len(sizes.executors)
+    )
 
 
 def run_bench(sizes: BenchSizes, seed: int = 0, step: Step | None = None) -> dict[str, Any]:
@@ -410,7 +427,9 @@ def run_bench(sizes: BenchSizes, seed: int = 0, step: Step | None = None) -> dic
             continue
         bench_oracles(domain, sizes, seed, result, step)
     bench_fuzzer(sizes, seed, result, step)
-    bench_executors(sizes, seed, result, step)
+    for domain in DOMAINS:
+        if domain.name in sizes.executor_pools and domain.name not in result.skipped:
+            bench_executors(domain, sizes, seed, result, step)
     info["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     usage = resource.getrusage(resource.RUSAGE_SELF)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -232,6 +232,14 @@ class ProcessExecutor:
     def finish(self) -> list[StateJudgement]:
         return self._collect(wait=True)
 
+    def warm_up(self, entries: list[PoolEntry]) -> None:
+        """Judge ``entries`` all at once and drop the results: starts every worker (the
+        pool spawns them on demand), so a benchmark can time a campaign without start-up.
+        Not part of a campaign's records."""
+        futures = [self._pool.submit(_worker_judge, e) for e in entries]
+        for future in futures:
+            future.result()
+
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
@@ -351,6 +359,12 @@ class RayExecutor:
             self._done.append(self._get(None))
         done, self._done = self._done, []
         return done
+
+    def warm_up(self, entries: list[PoolEntry]) -> None:
+        """Judge one of ``entries`` on each actor and drop the results (see
+        ``ProcessExecutor.warm_up``)."""
+        ray = self._ray
+        ray.get([a.judge.remote(e) for a, e in zip(self._actors, entries, strict=False)])
 
     def close(self) -> None:
         for actor in self._actors:

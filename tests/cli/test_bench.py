@@ -32,7 +32,8 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
         "fuzzer.kdtree_over_scan",
         "fuzzer.div0.kdtree_over_scan",
         "fuzzer.div0_over_spec_thresh",
-        "executor.process2_over_serial",
+        "executor.highway.process2_over_serial",
+        "executor.highway.process2_over_serial_warm",
     }
     assert expected <= set(ratios)
     for name, value in ratios.items():
@@ -45,7 +46,9 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
     assert highway["overrides"] == {"oracle_budget": 10, "phi_seeds": 3}
     fuzzer = data["raw"]["fuzzer"]["runs"]
     assert fuzzer["div0.kdtree"]["same_pool_as_scan"]
-    assert all(run["same_bugs_as_serial"] for run in data["raw"]["executors"]["runs"].values())
+    executors = data["raw"]["executors"]["highway"]
+    assert set(executors["runs"]) == {"serial", "process"}
+    assert all(run["same_bugs_as_serial"] for run in executors["runs"].values())
     machine = data["machine"]
     assert machine["cpu_count"] >= 1 and machine["python"] and machine["torch"]
     assert data["memory"]["peak_rss_mb"] > 0
