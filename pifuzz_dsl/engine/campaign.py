@@ -21,6 +21,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -451,6 +452,12 @@ def _outcomes(finding: Finding) -> dict[str, Any]:
     }
 
 
+def _resolved(source: str) -> str | None:
+    """The policy's absolute path, so that a replay from another folder finds it too."""
+    path = Path(source)
+    return str(path.resolve()) if path.exists() else None
+
+
 def campaign_metadata(
     compiled: Any, options: CampaignOptions, policy: Any, spec_source: str, policy_source: str
 ) -> dict[str, Any]:
@@ -474,7 +481,11 @@ def campaign_metadata(
             "adapter": compiled.adapter,
             "adapter_kwargs": compiled.adapter_kwargs,
         },
-        "policy": {"source": policy_source, "sha256": getattr(policy, "sha256", None)},
+        "policy": {
+            "source": policy_source,
+            "resolved": _resolved(policy_source),
+            "sha256": getattr(policy, "sha256", None),
+        },
         "master_seed": options.master_seed,
         "oracles": options.oracles,
         "settings": compiled.settings.model_dump(),

@@ -121,6 +121,9 @@ def open_campaign(root: str | Path, *, trust_pickle: bool = False) -> OpenedCamp
         compiled.adapter, compiled.adapter_kwargs, DEFAULT_ALLOWED_PREFIXES + allowed
     )
     policy_source = meta["policy"]["source"]
+    resolved = meta["policy"].get("resolved")
+    if not Path(policy_source).exists() and resolved and Path(resolved).exists():
+        policy_source = resolved  # recorded relative to the folder the campaign ran in
     try:
         policy = load_policy(
             policy_source,

@@ -23,11 +23,11 @@ POOL = "25"
 SEED = "3"
 
 
-def pifuzz(*args: str | Path) -> subprocess.CompletedProcess[str]:
+def pifuzz(*args: str | Path, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
     """The CLI in a fresh interpreter, as a user runs it."""
     return subprocess.run(
         [sys.executable, "-m", "pifuzz_dsl.cli.main", *map(str, args)],
-        cwd=ROOT,
+        cwd=cwd,
         capture_output=True,
         text=True,
         timeout=300,
@@ -101,6 +101,24 @@ def test_every_bug_replays_in_a_fresh_process(campaign: Path) -> None:
     done = pifuzz("replay", campaign, "--all")
     n = len(load_campaign(campaign)["bugs"])
     assert done.returncode == 0, done.stdout[-2000:]
+    assert f"{n} of {n} bug records reproduced" in done.stdout
+
+
+def test_a_campaign_replays_from_another_folder(tmp_path: Path) -> None:
+    """The policy was named relative to the folder the campaign ran in; campaign.json
+    also records its absolute path, so a replay from elsewhere still finds it."""
+    out = tmp_path / "relative"
+    relative = WEAK_DQN.relative_to(ROOT)
+    done = pifuzz("fuzz", SPEC, "--policy", relative, "--pool-size", POOL, "--seed", SEED,
+                  "--quiet", "--oracle", "failureseedbug", "--out", out)
+    assert done.returncode == 0, done.stderr[-2000:]
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["policy"]["source"] == str(relative)
+    assert not (tmp_path / relative).exists()
+    done = pifuzz("replay", out, "--all", cwd=tmp_path)
+    n = len(load_campaign(out)["bugs"])
+    assert n > 0
+    assert done.returncode == 0, done.stderr[-2000:]
     assert f"{n} of {n} bug records reproduced" in done.stdout
 
 
