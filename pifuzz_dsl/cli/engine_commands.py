@@ -44,6 +44,12 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+class _StopNow(BaseException):
+    """A second Ctrl-C (or SIGTERM) during a graceful stop. A BaseException, like
+    KeyboardInterrupt, so that the oracles' handler of environment faults (which records
+    an ``Exception`` and goes on) lets it through."""
+
+
 def fail(message: str) -> typer.Exit:
     err_console.print(f"[bold red]error:[/] {message}", highlight=False)
     return typer.Exit(2)
@@ -213,7 +219,8 @@ def fuzz(
 ) -> None:
     """Fuzz a policy: grow a pool of diverse test states and judge each with the oracles.
 
-    Stops at --time-limit, --pool-size, or Ctrl-C (a graceful stop that keeps every record).
+    Stops at --time-limit, --pool-size, or Ctrl-C (a graceful stop after the state being
+    judged, keeping every record; a second Ctrl-C stops at once and drops that state).
     Without either limit it runs until interrupted. The folder --out receives campaign.json,
     spec.ir.json, pool.jsonl, bugs.jsonl and summary.json, written as they are found.
     """
@@ -344,7 +351,15 @@ def fuzz(
     )
 
     def on_signal(signum: int, _frame: object) -> None:
+        if campaign.stop_requested:
+            raise _StopNow  # a second signal: do not wait for the state being judged
         campaign.request_stop("interrupted" if signum == signal.SIGINT else "terminated")
+        err_console.print(
+            "stopping after the state being judged (a Box2D state can take minutes); "
+            "Ctrl-C again stops at once and drops only that state",
+            highlight=False,
+            soft_wrap=True,
+        )
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -378,6 +393,14 @@ def fuzz(
     except (PolicyCallError, ExecutorError) as err:
         # Every record written so far is kept; the message names the policy or the workers.
         raise fail(f"{err}; the campaign stopped (continue it with --resume {out})") from None
+    except _StopNow:
+        err_console.print(
+            f"stopped at once: every finished record is kept in {out}; the state being "
+            f"judged was dropped (pifuzz fuzz --resume {out} judges it again)",
+            highlight=False,
+            soft_wrap=True,
+        )
+        raise typer.Exit(130) from None
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

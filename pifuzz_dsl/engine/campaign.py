@@ -175,6 +175,10 @@ class Campaign:
         self._started = time.monotonic()
 
     # -- control -----------------------------------------------------------------------
+    @property
+    def stop_requested(self) -> str | None:
+        return self._stop_requested
+
     def request_stop(self, reason: str = "interrupted") -> None:
         """Ask the campaign to stop after the state it is judging (signal-safe)."""
         self._stop_requested = reason

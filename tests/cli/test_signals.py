@@ -1,0 +1,66 @@
+"""Ctrl-C on `pifuzz fuzz`: the first stops after the state being judged and keeps every
+record; a second one stops at once (a Box2D state can take minutes to judge)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def start(*args: str | Path) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "pifuzz_dsl.cli.main", "fuzz", *map(str, args)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def wait_for_lines(path: Path, n: int, proc: subprocess.Popen[str], timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        if path.exists() and len(path.read_text().splitlines()) >= n:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"{path} did not reach {n} lines in {timeout} s")
+
+
+def test_one_ctrl_c_stops_gracefully_and_keeps_the_records(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = start("specs/highway.relax", "--time-limit", "300", "--quiet", "--out", out)
+    wait_for_lines(out / "pool.jsonl", 5, proc, timeout=120)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr[-2000:]
+    assert "Traceback" not in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_by"] == "interrupted"
+    assert summary["pool_size"] == len((out / "pool.jsonl").read_text().splitlines()) >= 5
+
+
+def test_a_second_ctrl_c_stops_at_once(tmp_path: Path) -> None:
+    """MMSeedBugExt at the spec's full budget judges one LunarLander state for minutes,
+    so the second signal lands while a state is being judged."""
+    out = tmp_path / "run"
+    proc = start(
+        "specs/lunar_lander.relax", "--oracle", "mmseedbugext", "--no-preflight",
+        "--time-limit", "600", "--quiet", "--out", out,
+    )
+    wait_for_lines(out / "campaign.json", 1, proc, timeout=120)
+    time.sleep(3)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(1)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "stopped at once" in stderr and f"--resume {out}" in stderr
+    assert "Traceback" not in stderr
+    assert (out / "campaign.json").exists() and (out / "pool.jsonl").exists()
