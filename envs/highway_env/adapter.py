@@ -1,0 +1,607 @@
+"""``HighwayEnvAdapter``: highway-env's ``highway-fast-v0`` behind the engine's ``EnvAdapter``.
+
+The adapter drives highway-env itself (no re-implementation): a state is an exact snapshot
+of the unwrapped environment (``copy.deepcopy(env.unwrapped)``, 0.7–3.7 ms, see
+DESIGN.md §6) plus stable vehicle ids for views. The environment is configured with
+``lanes_count`` and ``vehicles_count`` on top of ``highway-fast-v0``'s defaults
+(``env_config``); the shipped policy (``policies/train_highway_env.py``) is trained on
+exactly that configuration.
+
+Randomness (read from highway-env 1.12's sources). Stepping ``highway-fast-v0`` draws no
+random numbers at all:
+
+- traffic is ``IDMVehicle``: IDM (longitudinal) and MOBIL (lateral) are deterministic
+  functions of the vehicles; the lane-change timer starts at ``(x + y)·π mod 1 s``;
+- ``randomize_behavior`` (the IDM exponent ``DELTA ~ U(3.5, 4.5)``), the lanes, speeds
+  and spacing of the traffic are drawn in ``reset`` only; nothing spawns or leaves during
+  an episode;
+- ``follow_road`` passes ``road.np_random`` to ``next_lane``, which never draws (and the
+  straight road has a single segment); the Kinematics observation only shuffles with
+  ``order="shuffled"``, and highway-fast uses ``"sorted"``.
+
+So a run is a function of the state alone and every seed gives the same run. ``set_seed``
+still installs a generator seeded by ``r`` as ``env.np_random``/``road.np_random``, so
+any draw a future highway-env version might add would be a function of ``(s, r)`` only
+(the tests check that a whole run leaves that generator untouched). Two states that differ
+by one removed or added vehicle therefore see the same behaviour of every vehicle that
+does not interact with it: its IDM follower, MOBIL's neighbours in a lane it is next to,
+and the ego (traffic vehicles do not collide with each other in highway-fast: only the
+controlled vehicle checks collisions).
+
+Horizon: a run lasts at most ``max_steps`` = the configured ``duration`` in policy steps
+(30) from ``set_state``; its end is ``Outcome.TRUNCATED``, a crash of the ego is
+``Outcome.FAILURE``. The environment's own time is kept in the state (it only decides
+highway-env's truncation, which the adapter's horizon replaces, so that a state reached by
+a walk is judged over the same horizon as an initial one). Rewards are the environment's.
+
+Views (``envs/highway_env/schema.py``)::
+
+    {"ego": {"lane": 1, "x": 257.6, "speed": 29.99},
+     "vehicles": [{"lane": 0, "x": 248.4, "speed": 12.47, "_id": 1}, ...]}
+
+``x`` is the position along the road (the road is straight from x = 0), ``lane`` the lane
+the vehicle is closest to (0 is the leftmost). A vehicle missing from a view is removed; a
+vehicle without ``_id`` is added as highway-env's own traffic (``other_vehicles_type``,
+``IDMVehicle``) at the lane's centre, heading along the lane, aiming at its initial speed,
+with the mean IDM exponent (``DELTA = 4``: deterministic, no draw) and without collision
+checks, as ``HighwayEnvFast`` makes its traffic. A changed lane moves a vehicle to that
+lane's centre and makes it its target lane; a changed ``x`` moves it along its lane; a
+changed speed sets its speed (its target speed stays).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless: pygame needs a video driver
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # keep the CLI's output clean
+
+from collections import deque  # (after the environment variables: pygame reads them)
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers highway-fast-v0)
+import numpy as np
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import MDPVehicle
+from highway_env.vehicle.kinematics import Vehicle
+
+from envs.highway_env.schema import (
+    ENV_ID,
+    MAX_SPEED,
+    MAX_VEHICLES,
+    MIN_SPEED,
+    N_LANES,
+    ROAD_LENGTH,
+    SCHEMA,
+    VEHICLE_LENGTH,
+)
+from pifuzz_dsl.engine.adapter import (
+    CandidateRejected,
+    EnvAdapter,
+    Outcome,
+    StepResult,
+    View,
+)
+
+GAMMA = 0.8
+"""The discount highway-env's documentation trains DQN with on highway-fast."""
+
+FREE_DISTANCE = 2 * VEHICLE_LENGTH
+"""``free(view, lane, x)``: no vehicle within this many metres of x in the lane."""
+
+JSON_FORMAT = "pifuzz.highway_env.state/1"
+
+VEHICLE_CLASSES: dict[str, type[Vehicle]] = {"MDPVehicle": MDPVehicle, "IDMVehicle": IDMVehicle}
+"""The vehicle classes a JSON state may name (an allow-list: nothing else is created)."""
+
+TRAFFIC_CLASSES: dict[str, type[Vehicle]] = {"highway_env.vehicle.behavior.IDMVehicle": IDMVehicle}
+"""``other_vehicles_type`` values the adapter can add vehicles of."""
+
+_OPTIONAL_ATTRS: dict[str, frozenset[str]] = {
+    "IDMVehicle": frozenset({"DELTA"}),  # randomize_behavior() overrides the class constant
+    "MDPVehicle": frozenset(),
+}
+_SKIPPED_ATTRS = frozenset({"road", "lane"})
+"""Vehicle attributes rebuilt on load: the road it drives on, the lane of ``lane_index``."""
+
+
+def env_config(lanes_count: int = 2, vehicles_count: int = 10) -> dict[str, Any]:
+    """The config given to ``gym.make(ENV_ID, config=...)`` (training and adapter)."""
+    return {"lanes_count": int(lanes_count), "vehicles_count": int(vehicles_count)}
+
+
+def free(view: View, lane: int, x: float) -> bool:
+    """True when no vehicle (nor the ego) in ``lane`` is within 10 m of position ``x``."""
+    return not any(
+        int(v["lane"]) == int(lane) and abs(float(v["x"]) - float(x)) <= FREE_DISTANCE
+        for v in (view["ego"], *view["vehicles"])
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class HighwayEnvState:
+    """An exact snapshot: the unwrapped environment (never stepped once stored) and the
+    view id of each entry of ``env.road.vehicles`` (the ego's entry included)."""
+
+    env: AbstractEnv
+    ids: tuple[int, ...]
+    next_id: int
+    """The id the next added vehicle gets (ids are never reused)."""
+
+    @property
+    def ego(self) -> Vehicle:
+        return self.env.vehicle
+
+
+# -- plain-JSON encoding of attribute values -------------------------------------------
+_DTYPES = {"float64": np.float64, "float32": np.float32, "int64": np.int64, "bool": np.bool_}
+
+
+def _encode(value: Any) -> Any:
+    """A JSON value that ``_decode`` turns back into an equal value of the same type.
+
+    Python floats survive ``json`` exactly (shortest round-trip repr); numpy scalars,
+    arrays, tuples, dicts and deques are tagged so that types are restored too (an
+    ``np.int64`` lane id and a Python int compare equal but print and hash alike only
+    by luck)."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int) and not isinstance(value, np.integer):
+        return value
+    if isinstance(value, float) and not isinstance(value, np.floating):
+        return value
+    if isinstance(value, np.bool_):
+        return {"np.bool": bool(value)}
+    if isinstance(value, np.float64):
+        return {"np.float64": float(value)}
+    if isinstance(value, np.int64):
+        return {"np.int64": int(value)}
+    if isinstance(value, np.ndarray):
+        if value.dtype.name not in _DTYPES:
+            raise TypeError(f"cannot encode an array of dtype {value.dtype}")
+        return {"ndarray": value.dtype.name, "shape": list(value.shape),
+                "data": value.ravel().tolist()}
+    if isinstance(value, tuple):
+        return {"tuple": [_encode(v) for v in value]}
+    if isinstance(value, list):
+        return [_encode(v) for v in value]
+    if isinstance(value, deque):
+        return {"deque": [_encode(v) for v in value], "maxlen": value.maxlen}
+    if isinstance(value, dict):
+        if not all(isinstance(k, str) for k in value):
+            raise TypeError(f"cannot encode a dict with non-string keys: {list(value)}")
+        return {"dict": {k: _encode(v) for k, v in value.items()}}
+    raise TypeError(f"cannot encode a {type(value).__name__} value")
+
+
+def _decode(data: Any) -> Any:
+    if data is None or isinstance(data, (bool, int, float, str)):
+        return data
+    if isinstance(data, list):
+        return [_decode(v) for v in data]
+    if not isinstance(data, dict):
+        raise ValueError(f"unexpected JSON value {data!r}")
+    if len(data) == 1:
+        (tag, payload), = data.items()
+        if tag == "np.bool":
+            return np.bool_(bool(payload))
+        if tag == "np.float64":
+            return np.float64(float(payload))
+        if tag == "np.int64":
+            return np.int64(int(payload))
+        if tag == "tuple":
+            return tuple(_decode(v) for v in payload)
+        if tag == "dict":
+            if not isinstance(payload, dict):
+                raise ValueError("a tagged dict needs an object")
+            return {str(k): _decode(v) for k, v in payload.items()}
+    if set(data) == {"ndarray", "shape", "data"}:
+        dtype = _DTYPES.get(data["ndarray"])
+        if dtype is None:
+            raise ValueError(f"unsupported array dtype {data['ndarray']!r}")
+        return np.array(data["data"], dtype=dtype).reshape([int(n) for n in data["shape"]])
+    if set(data) == {"deque", "maxlen"}:
+        maxlen = data["maxlen"]
+        if maxlen is not None and (isinstance(maxlen, bool) or not isinstance(maxlen, int)):
+            raise ValueError(f"a deque's maxlen must be an int or null, got {maxlen!r}")
+        return deque((_decode(v) for v in data["deque"]), maxlen=maxlen)
+    raise ValueError(f"unexpected JSON object with keys {sorted(data)}")
+
+
+def _number(record: dict[str, Any], key: str, where: str) -> float:
+    if key not in record:
+        raise ValueError(f"{where}: missing field {key!r}")
+    value = record[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{where}.{key}: expected a number, got {value!r}")
+    return float(value)
+
+
+def _integer(record: dict[str, Any], key: str, where: str) -> int:
+    if key not in record:
+        raise ValueError(f"{where}: missing field {key!r}")
+    value = record[key]
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{where}.{key}: expected an int, got {value!r}")
+    return int(value)
+
+
+class HighwayEnvAdapter(EnvAdapter):
+    """highway-env ``highway-fast-v0`` with ``lanes_count`` lanes and ``vehicles_count``
+    traffic vehicles. Kinematics observations (5 × 5, normalised), DiscreteMetaAction."""
+
+    schema: ClassVar = SCHEMA
+    gamma: float = GAMMA
+
+    def __init__(self, lanes_count: int = 2, vehicles_count: int = 10) -> None:
+        if not 1 <= int(lanes_count) <= N_LANES:
+            raise ValueError(f"lanes_count must be 1..{N_LANES} (the schema's lanes)")
+        if not 0 <= int(vehicles_count) <= MAX_VEHICLES:
+            raise ValueError(f"vehicles_count must be 0..{MAX_VEHICLES}")
+        self.lanes_count = int(lanes_count)
+        self.vehicles_count = int(vehicles_count)
+        self._template = self._make_env()
+        cfg = self._template.config
+        self._config_json = _plain_config(cfg)
+        traffic = TRAFFIC_CLASSES.get(str(cfg["other_vehicles_type"]))
+        if traffic is None:
+            raise ValueError(f"unsupported other_vehicles_type {cfg['other_vehicles_type']!r}")
+        self._traffic_class = traffic
+        self.max_steps = int(cfg["duration"] * cfg["policy_frequency"])
+        self.observation_space = self._template.observation_space
+        self.action_space = self._template.action_space
+        self._attrs = {name: self._attribute_names(cls) for name, cls in VEHICLE_CLASSES.items()}
+        self._env: AbstractEnv | None = None
+        self._ids: tuple[int, ...] = ()
+        self._next_id = 0
+        self._seed = 0
+        self._steps = 0
+        self._done = False
+        self._viewer: Any = None
+
+    def _make_env(self) -> AbstractEnv:
+        env = gym.make(
+            ENV_ID,
+            config=env_config(self.lanes_count, self.vehicles_count),
+            render_mode="rgb_array",
+        )
+        return env.unwrapped  # type: ignore[return-value]
+
+    def _attribute_names(self, cls: type[Vehicle]) -> frozenset[str]:
+        """The instance attributes a vehicle of ``cls`` has (those JSON must give)."""
+        probe = cls(self._template.road, np.zeros(2))
+        return frozenset(vars(probe)) - _SKIPPED_ATTRS
+
+    # -- the paper's simulator interface -------------------------------------------
+    def random_init(self, rng: np.random.Generator) -> HighwayEnvState:
+        """``reset(seed)`` with a seed drawn from ``rng`` (highway-env's own initial
+        distribution: lanes, speeds, spacing and IDM exponents of the traffic)."""
+        seed = int(rng.integers(0, 2**31 - 1))
+        self._template.reset(seed=seed)
+        env = copy.deepcopy(self._template)
+        n = len(env.road.vehicles)
+        return HighwayEnvState(env=env, ids=tuple(range(n)), next_id=n)
+
+    def set_state(self, state: HighwayEnvState) -> None:
+        if not isinstance(state, HighwayEnvState):
+            raise TypeError(f"expected a HighwayEnvState, got {type(state).__name__}")
+        self._env = copy.deepcopy(state.env)  # the stored snapshot is never stepped
+        self._ids, self._next_id = state.ids, state.next_id
+        self._steps = 0
+        self._done = False
+        _install_rng(self._env, self._seed)
+
+    def set_seed(self, seed: int) -> None:
+        """Seed the environment's generator (stepping draws nothing: module docstring)."""
+        self._seed = int(seed)
+        if self._env is not None:
+            _install_rng(self._env, self._seed)
+
+    def _current(self) -> AbstractEnv:
+        if self._env is None:
+            raise RuntimeError("set_state() before step()/get_state()/observe()")
+        return self._env
+
+    def step(self, action: Any) -> StepResult:
+        env = self._current()
+        if self._done:
+            raise RuntimeError("the run has ended; set_state() to start another")
+        a = int(np.asarray(action).reshape(()))
+        if not 0 <= a < int(self.action_space.n):  # type: ignore[attr-defined]
+            raise ValueError(f"action {a} is outside 0..{self.action_space.n - 1}")  # type: ignore[attr-defined]
+        obs, reward, terminated, _truncated, _info = env.step(a)
+        self._steps += 1
+        outcome: Outcome | None = None
+        if terminated:
+            outcome = Outcome.FAILURE
+        elif self._steps >= self.max_steps:
+            outcome = Outcome.TRUNCATED
+        self._done = outcome is not None
+        return StepResult(np.asarray(obs), float(reward), outcome)
+
+    def get_state(self) -> HighwayEnvState:
+        env = self._current()
+        return HighwayEnvState(env=copy.deepcopy(env), ids=self._ids, next_id=self._next_id)
+
+    def observe(self) -> np.ndarray:
+        return self._current().observation_type.observe()
+
+    # -- what the engine needs around it -------------------------------------------
+    def state_vector(self, state: HighwayEnvState) -> np.ndarray:
+        """The policy's observation, flattened (25 numbers: the ego and the 4 nearest
+        vehicles within 200 m that are ahead of it or less than 10 m behind; presence,
+        x, y, vx, vy normalised to -1..1, the others' relative to the ego).
+
+        What the policy sees is what should differ between test states; absolute road
+        positions do not. One unit is 200 m of relative x, 8 m of y (two lanes: 0.5) and
+        80 m/s of speed, so the spec's ``div_thresh`` of 0.05 means "one vehicle about
+        10 m elsewhere, or a few metres and m/s across several" (measured with the
+        shipped DQN: 48 % of 1,500 fuzzer trials kept at 0.05, 28 % at 0.1; a quarter
+        of all trials are zero-length walks, always too close)."""
+        return np.asarray(state.env.observation_type.observe(), dtype=np.float64).ravel()
+
+    def to_view(self, state: HighwayEnvState) -> View:
+        env = state.env
+        ego = env.vehicle
+        return {
+            "ego": _vehicle_view(ego),
+            "vehicles": [
+                {**_vehicle_view(v), "_id": vid}
+                for v, vid in zip(env.road.vehicles, state.ids, strict=True)
+                if v is not ego
+            ],
+        }
+
+    def from_view(self, state: HighwayEnvState, view: View) -> HighwayEnvState:
+        ego_view = view.get("ego") if isinstance(view, dict) else None
+        vehicles_view = view.get("vehicles") if isinstance(view, dict) else None
+        if not isinstance(ego_view, dict) or not isinstance(vehicles_view, list):
+            raise ValueError("a highway_env view needs 'ego' (a record) and 'vehicles' (a list)")
+        if len(vehicles_view) > MAX_VEHICLES:
+            raise CandidateRejected(
+                f"{len(vehicles_view)} vehicles, at most {MAX_VEHICLES} (schema bound)"
+            )
+        env = copy.deepcopy(state.env)
+        road = env.road
+        ego = env.vehicle
+        by_id = {vid: v for v, vid in zip(road.vehicles, state.ids, strict=True) if v is not ego}
+        touched: list[Vehicle] = []
+        kept: dict[int, Vehicle] = {}
+        added: list[Vehicle] = []
+        lane, x, speed = self._read(ego_view, "ego")
+        if self._place(road, ego, lane, x, speed):
+            touched.append(ego)
+        for i, record in enumerate(vehicles_view):
+            where = f"vehicles[{i}]"
+            if not isinstance(record, dict):
+                raise ValueError(f"{where}: expected a record, got {record!r}")
+            lane, x, speed = self._read(record, where)
+            if "_id" in record:
+                vid = _integer(record, "_id", where)
+                if vid not in by_id or vid in kept:
+                    raise ValueError(f"{where}._id = {vid} is unknown or used twice")
+                v = by_id[vid]
+                kept[vid] = v
+                if self._place(road, v, lane, x, speed):
+                    touched.append(v)
+            else:
+                v = self._new_vehicle(road, ego.lane_index[:2], lane, x, speed)
+                added.append(v)
+                touched.append(v)
+        vehicles: list[Vehicle] = []
+        ids: list[int] = []
+        for v, vid in zip(road.vehicles, state.ids, strict=True):
+            if v is ego or vid in kept:
+                vehicles.append(v)
+                ids.append(vid)
+        next_id = state.next_id
+        for v in added:
+            vehicles.append(v)
+            ids.append(next_id)
+            next_id += 1
+        for v in touched:
+            for other in vehicles:
+                if other is not v and _overlap(v, other):
+                    who = "the ego" if other is ego else "another vehicle"
+                    raise CandidateRejected(
+                        f"a vehicle at x = {v.position[0]:.2f} m, lane {v.lane_index[2]} "
+                        f"overlaps {who} at x = {other.position[0]:.2f} m"
+                    )
+        road.vehicles = vehicles
+        return HighwayEnvState(env=env, ids=tuple(ids), next_id=next_id)
+
+    def _read(self, record: dict[str, Any], where: str) -> tuple[int, float, float]:
+        """``(lane, x, speed)`` of a view record, rejected when the road cannot hold it."""
+        lane = _integer(record, "lane", where)
+        x = _number(record, "x", where)
+        speed = _number(record, "speed", where)
+        if not 0 <= lane < self.lanes_count:
+            raise CandidateRejected(
+                f"{where}.lane = {lane} is not a lane (0..{self.lanes_count - 1})"
+            )
+        if not (math.isfinite(x) and 0.0 <= x <= ROAD_LENGTH):
+            raise CandidateRejected(f"{where}.x = {x} is off the road (0..{ROAD_LENGTH:g} m)")
+        if not (math.isfinite(speed) and MIN_SPEED <= speed <= MAX_SPEED):
+            raise CandidateRejected(f"{where}.speed = {speed} is outside {MIN_SPEED}..{MAX_SPEED}")
+        return lane, x, speed
+
+    @staticmethod
+    def _place(road: Any, v: Vehicle, lane: int, x: float, speed: float) -> bool:
+        """Apply a view record to an existing vehicle; True when anything changed."""
+        old_lane, old_x, old_speed = _vehicle_view(v).values()
+        if (lane, x, speed) == (old_lane, old_x, old_speed):
+            return False
+        if lane != old_lane:
+            index = (v.lane_index[0], v.lane_index[1], lane)
+            target = road.network.get_lane(index)
+            v.position = target.position(x, 0.0)
+            v.heading = target.heading_at(x)
+            if hasattr(v, "target_lane_index"):
+                v.target_lane_index = index
+        elif x != old_x:
+            v.position = np.array([x, v.position[1]], dtype=np.float64)
+        v.speed = speed
+        v.lane_index = road.network.get_closest_lane_index(v.position, v.heading)
+        v.lane = road.network.get_lane(v.lane_index)
+        return True
+
+    def _new_vehicle(
+        self, road: Any, segment: tuple[str, str], lane: int, x: float, speed: float
+    ) -> Vehicle:
+        """A traffic vehicle as ``HighwayEnvFast`` makes them, on ``lane`` of the road
+        ``segment``, with deterministic behaviour parameters (the class's mean IDM exponent
+        instead of ``randomize_behavior``'s draw)."""
+        target = road.network.get_lane((*segment, lane))
+        v = self._traffic_class(road, target.position(x, 0.0), target.heading_at(x), speed)
+        v.check_collisions = False
+        return v
+
+    def helpers(self) -> dict[str, Callable[..., Any]]:
+        return {"free": free}
+
+    def state_to_json(self, state: HighwayEnvState) -> Any:
+        env = state.env
+        road = env.road
+        if road.objects:
+            raise ValueError("road objects are not supported")
+        vehicles = []
+        for v, vid in zip(road.vehicles, state.ids, strict=True):
+            cls_name = type(v).__name__
+            if VEHICLE_CLASSES.get(cls_name) is not type(v):
+                raise ValueError(f"vehicle class {type(v).__qualname__} is not allow-listed")
+            attrs = {k: val for k, val in vars(v).items() if k not in _SKIPPED_ATTRS}
+            if len(v.history):
+                raise ValueError("vehicle histories (show_trajectories) are not supported")
+            vehicles.append({"id": vid, "class": cls_name, "attrs": _encode(attrs)["dict"]})
+        return {
+            "format": JSON_FORMAT,
+            "config": _plain_config(env.config),
+            "time": _encode(env.time),
+            "steps": _encode(env.steps),
+            "done": bool(env.done),
+            "record_history": bool(road.record_history),
+            "neighbour_vehicles_connected_lanes": bool(road.neighbour_vehicles_connected_lanes),
+            "ego": road.vehicles.index(env.vehicle),
+            "vehicles": vehicles,
+            "next_id": state.next_id,
+        }
+
+    def state_from_json(self, data: Any) -> HighwayEnvState:
+        """The state ``state_to_json`` wrote; a malformed record raises ``ValueError``.
+
+        Nothing named in the JSON is imported: vehicle classes come from
+        ``VEHICLE_CLASSES``, the config must equal the adapter's own, and each vehicle
+        must carry exactly the attributes its class has (plus ``DELTA`` for IDM)."""
+        try:
+            return self._state_from_json(data)
+        except (KeyError, IndexError, TypeError, AttributeError) as err:
+            raise ValueError(f"malformed {JSON_FORMAT} state: {err!r}") from None
+
+    def _state_from_json(self, data: Any) -> HighwayEnvState:
+        if not isinstance(data, dict) or data.get("format") != JSON_FORMAT:
+            raise ValueError(f"not a {JSON_FORMAT} state")
+        if data.get("config") != self._config_json:
+            raise ValueError("the state was recorded with another environment config")
+        env = copy.deepcopy(self._template)
+        env._create_road()  # the road is a function of the config (straight, 30 m/s)
+        road = env.road
+        road.record_history = bool(data["record_history"])
+        road.neighbour_vehicles_connected_lanes = bool(data["neighbour_vehicles_connected_lanes"])
+        vehicles: list[Vehicle] = []
+        ids: list[int] = []
+        for i, record in enumerate(data["vehicles"]):
+            cls = VEHICLE_CLASSES.get(record.get("class"))
+            if cls is None:
+                raise ValueError(f"vehicles[{i}]: class {record.get('class')!r} is not allowed")
+            attrs = _decode({"dict": record["attrs"]})
+            required = self._attrs[record["class"]]
+            names = set(attrs)
+            if not required <= names or names - required - _OPTIONAL_ATTRS[record["class"]]:
+                raise ValueError(
+                    f"vehicles[{i}]: attributes {sorted(names ^ required)} do not fit "
+                    f"{record['class']}"
+                )
+            position = attrs["position"]
+            if not (isinstance(position, np.ndarray) and position.shape == (2,)):
+                raise ValueError(f"vehicles[{i}]: position must be an array of 2 floats")
+            v = cls.__new__(cls)
+            vars(v).update(attrs)
+            v.road = road
+            v.lane = road.network.get_lane(v.lane_index)
+            vehicles.append(v)
+            ids.append(int(record["id"]))
+        ego_index = int(data["ego"])
+        if not 0 <= ego_index < len(vehicles) or not isinstance(vehicles[ego_index], MDPVehicle):
+            raise ValueError("the ego must be an MDPVehicle of the state")
+        road.vehicles = vehicles
+        env.controlled_vehicles = [vehicles[ego_index]]
+        env.time = _decode(data["time"])
+        env.steps = _decode(data["steps"])
+        env.done = bool(data["done"])
+        if len(set(ids)) != len(ids):
+            raise ValueError("vehicle ids must be distinct")
+        next_id = int(data["next_id"])
+        if ids and next_id <= max(ids):
+            raise ValueError("next_id must exceed every vehicle id")
+        return HighwayEnvState(env=env, ids=tuple(ids), next_id=next_id)
+
+    def render(self, state: HighwayEnvState) -> np.ndarray:
+        """highway-env's own rgb_array rendering, drawn offscreen on a shared viewer."""
+        from highway_env.envs.common.graphics import EnvViewer
+
+        env = copy.deepcopy(state.env)
+        if self._viewer is None:
+            self._viewer = EnvViewer(env)
+        self._viewer.env = env
+        # highway-env skips drawing under SDL's dummy driver; the surface is offscreen.
+        self._viewer.enabled = True
+        self._viewer.display()
+        return np.ascontiguousarray(self._viewer.get_image(), dtype=np.uint8)
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        self._template.close()
+
+
+def _install_rng(env: AbstractEnv, seed: int) -> None:
+    """The run's generator, a function of the seed only (shared by env and road, as
+    highway-env shares them)."""
+    rng = np.random.default_rng(int(seed) & (2**64 - 1))
+    env._np_random = rng
+    env._np_random_seed = int(seed)
+    env.road.np_random = rng
+
+
+def _vehicle_view(v: Vehicle) -> dict[str, Any]:
+    return {"lane": int(v.lane_index[2]), "x": float(v.position[0]), "speed": float(v.speed)}
+
+
+def _overlap(a: Vehicle, b: Vehicle) -> bool:
+    """Do the two vehicles' bodies (5 m × 2 m, along the road) intersect?"""
+    dx = abs(float(a.position[0]) - float(b.position[0]))
+    dy = abs(float(a.position[1]) - float(b.position[1]))
+    return dx < (a.LENGTH + b.LENGTH) / 2 and dy < (a.WIDTH + b.WIDTH) / 2
+
+
+def _plain_config(config: dict[str, Any]) -> Any:
+    """The config as plain JSON values (what a JSON state stores and is checked against)."""
+    return json.loads(json.dumps(config))
+
+
+__all__ = [
+    "ENV_ID",
+    "GAMMA",
+    "HighwayEnvAdapter",
+    "HighwayEnvState",
+    "env_config",
+    "free",
+]
