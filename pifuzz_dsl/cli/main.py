@@ -12,6 +12,7 @@ import typer
 
 from pifuzz_dsl.cli import (
     bench_commands,
+    crosscheck_commands,
     engine_commands,
     lang_commands,
     report_commands,
@@ -40,6 +41,7 @@ engine_commands.register(app)
 report_commands.register(app)
 search_commands.register(app)
 bench_commands.register(app)
+crosscheck_commands.register(app)
 
 
 def run() -> None:
