@@ -83,6 +83,8 @@ def _int_field(record: dict[str, Any], key: str, where: str) -> int:
     if key not in record:
         raise ValueError(f"{where}: missing field {key!r}")
     value = record[key]
+    if type(value) is int:  # the common case, checked first: from_view runs per candidate
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise ValueError(f"{where}.{key}: expected an int, got {value!r}")
     return int(value)

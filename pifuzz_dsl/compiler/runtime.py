@@ -404,12 +404,16 @@ def _stmt(ir: dict[str, Any]) -> _Stmt:
     raise IRError(f"unknown statement kind {k!r}")
 
 
+_SCALARS = frozenset({int, float, bool, str, type(None)})
+
+
 def _copy(x: Any) -> Any:
-    """Deep copy of a view (dicts, lists, scalars; numpy arrays copied)."""
+    """Deep copy of a view (dicts, lists, scalars; numpy arrays copied). Every candidate
+    copies its state's view, so scalars are kept inline instead of costing a call each."""
     if isinstance(x, dict):
-        return {k: _copy(v) for k, v in x.items()}
+        return {k: v if type(v) in _SCALARS else _copy(v) for k, v in x.items()}
     if isinstance(x, list):
-        return [_copy(v) for v in x]
+        return [v if type(v) in _SCALARS else _copy(v) for v in x]
     if isinstance(x, np.ndarray):
         return x.copy()
     return x
