@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from Box2D.b2 import edgeShape
 from gymnasium.envs.box2d.lunar_lander import LunarLander
+from gymnasium.spaces import Discrete
 from pydantic import BaseModel, ConfigDict, Field
 
 from envs.box2d_replay import BATCH_WORKERS as BATCH_WORKERS
@@ -87,12 +88,30 @@ class _StateJSON(BaseModel):
     reseeds: list[tuple[int, int]] = Field(default_factory=list)
 
 
+class _QuickDiscrete(Discrete):
+    """``Discrete`` whose membership test answers a plain int without numpy.
+
+    ``LunarLander.step`` asserts ``action_space.contains(action)`` on every step, and
+    gymnasium's test builds ``np.iinfo`` each time: about 9 % of a rollout's time in a
+    profile. The answer is the same; anything but a plain int takes gymnasium's path."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__(n)
+        self._lo, self._hi = int(self.start), int(self.start) + int(self.n)
+
+    def contains(self, x: Any) -> bool:
+        if type(x) is int:
+            return self._lo <= x < self._hi
+        return super().contains(x)
+
+
 class ReplayLander(LunarLander):
     """gymnasium's LunarLander whose surface is rebuilt, from given or drawn heights,
     before the first world step of every reset."""
 
     def __init__(self, render_mode: str | None = None) -> None:
         super().__init__(render_mode=render_mode, continuous=False)
+        self.action_space = _QuickDiscrete(int(self.action_space.n))
         self.surface_override: tuple[float, ...] | None = None
         self.helipad_override: float | None = None
         self._rebuild_pending = False
