@@ -362,6 +362,7 @@ def fuzz(
         )
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stopped_at_once = False
     try:
         if quiet or not console.is_terminal:
             last = [0.0]
@@ -394,6 +395,7 @@ def fuzz(
         # Every record written so far is kept; the message names the policy or the workers.
         raise fail(f"{err}; the campaign stopped (continue it with --resume {out})") from None
     except _StopNow:
+        stopped_at_once = True
         err_console.print(
             f"stopped at once: every finished record is kept in {out}; the state being "
             f"judged was dropped (pifuzz fuzz --resume {out} judges it again)",
@@ -405,7 +407,7 @@ def fuzz(
         for s, handler in previous.items():
             signal.signal(s, handler)
         if executor is not None:
-            executor.close()
+            executor.close(wait=not stopped_at_once)
         store.close()
         adapter.close()
 

@@ -111,7 +111,9 @@ class Executor(Protocol):
         """Wait for everything submitted; the remaining judgements in pool order."""
         ...
 
-    def close(self) -> None: ...
+    def close(self, wait: bool = True) -> None:
+        """Release the workers; ``wait=False`` does not wait for states being judged."""
+        ...
 
 
 class SerialExecutor:
@@ -132,7 +134,7 @@ class SerialExecutor:
     def finish(self) -> list[StateJudgement]:
         return self.ready()
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
         pass
 
 
@@ -140,7 +142,14 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(factory: ContextFactory, oracles: list[str]) -> None:
+    import signal
+
     import torch
+
+    # A Ctrl-C in a terminal reaches the whole process group. The campaign's process
+    # decides how to stop (after the state being judged, or at once on a second Ctrl-C);
+    # a worker that raised KeyboardInterrupt would instead fail its state's future.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     torch.set_num_threads(1)
     context, adapter = factory.build()
@@ -240,8 +249,20 @@ class ProcessExecutor:
         for future in futures:
             future.result()
 
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+    def close(self, wait: bool = True) -> None:
+        """Shut the pool down; ``wait=False`` (a second Ctrl-C) also ends the workers
+        still judging a state instead of waiting for them, which on Box2D takes minutes."""
+        if wait:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            return
+        # concurrent.futures has no public way to end running workers before Python 3.14
+        # (terminate_workers); its private process table is the only handle.
+        processes = list(getattr(self._pool, "_processes", {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(timeout=10)
 
 
 ExecutorFactory = Callable[[OracleContext, list[str]], Executor]
@@ -366,7 +387,7 @@ class RayExecutor:
         ray = self._ray
         ray.get([a.judge.remote(e) for a, e in zip(self._actors, entries, strict=False)])
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
         for actor in self._actors:
             self._ray.kill(actor)
         self._actors = []

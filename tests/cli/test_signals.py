@@ -4,23 +4,33 @@ record; a second one stops at once (a Box2D state can take minutes to judge)."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def start(*args: str | Path) -> subprocess.Popen[str]:
+    """The CLI in its own session, so that ``ctrl_c`` can signal its whole process group
+    as a terminal does (worker processes included)."""
     return subprocess.Popen(
         [sys.executable, "-m", "pifuzz_dsl.cli.main", "fuzz", *map(str, args)],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,
     )
+
+
+def ctrl_c(proc: subprocess.Popen[str]) -> None:
+    os.killpg(proc.pid, signal.SIGINT)
 
 
 def wait_for_lines(path: Path, n: int, proc: subprocess.Popen[str], timeout: float) -> None:
@@ -33,11 +43,15 @@ def wait_for_lines(path: Path, n: int, proc: subprocess.Popen[str], timeout: flo
     raise AssertionError(f"{path} did not reach {n} lines in {timeout} s")
 
 
-def test_one_ctrl_c_stops_gracefully_and_keeps_the_records(tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", ["0", "2"])
+def test_one_ctrl_c_stops_gracefully_and_keeps_the_records(tmp_path: Path, workers: str) -> None:
+    """With worker processes too: they ignore the terminal's SIGINT and let the
+    campaign's process stop them."""
     out = tmp_path / "run"
-    proc = start("specs/highway.relax", "--time-limit", "300", "--quiet", "--out", out)
+    proc = start("specs/highway.relax", "--time-limit", "300", "--quiet", "--out", out,
+                 "--workers", workers)
     wait_for_lines(out / "pool.jsonl", 5, proc, timeout=120)
-    proc.send_signal(signal.SIGINT)
+    ctrl_c(proc)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr[-2000:]
     assert "Traceback" not in stderr
@@ -46,19 +60,20 @@ def test_one_ctrl_c_stops_gracefully_and_keeps_the_records(tmp_path: Path) -> No
     assert summary["pool_size"] == len((out / "pool.jsonl").read_text().splitlines()) >= 5
 
 
-def test_a_second_ctrl_c_stops_at_once(tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", ["0", "2"])
+def test_a_second_ctrl_c_stops_at_once(tmp_path: Path, workers: str) -> None:
     """MMSeedBugExt at the spec's full budget judges one LunarLander state for minutes,
-    so the second signal lands while a state is being judged."""
+    so the second signal lands while a state is being judged (by a worker, with 2)."""
     out = tmp_path / "run"
     proc = start(
         "specs/lunar_lander.relax", "--oracle", "mmseedbugext", "--no-preflight",
-        "--time-limit", "600", "--quiet", "--out", out,
+        "--time-limit", "600", "--quiet", "--out", out, "--workers", workers,
     )
     wait_for_lines(out / "campaign.json", 1, proc, timeout=120)
-    time.sleep(3)
-    proc.send_signal(signal.SIGINT)
+    time.sleep(5)
+    ctrl_c(proc)
     time.sleep(1)
-    proc.send_signal(signal.SIGINT)
+    ctrl_c(proc)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr[-2000:]
     assert "stopped at once" in stderr and f"--resume {out}" in stderr
