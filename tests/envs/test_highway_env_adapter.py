@@ -375,8 +375,7 @@ def pifuzz(*args: str | Path) -> subprocess.CompletedProcess[str]:
 def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 3-state campaign (seed 2: ~15 s with start-up and preflight checks; the DQN
     crashes from two of the three states, one crash is shown avoidable)."""
-    if not POLICY.exists():
-        pytest.skip("policies/highway_env_dqn.zip is not trained yet")
+    assert POLICY.exists(), "the shipped policy policies/highway_env_dqn.zip is missing"
     tmp = tmp_path_factory.mktemp("highway_env")
     ir = tmp / "highway_env.ir.json"
     done = pifuzz("compile", SPEC, "-o", ir)
