@@ -350,7 +350,16 @@ def fuzz(
         if part
     )
 
+    # Set once the campaign has stopped: from then on a second signal has nothing left to
+    # cut short (closing files, printing the summary), so the command ends as after one.
+    winding_down = False
+    signalled = False
+
     def on_signal(signum: int, _frame: object) -> None:
+        nonlocal signalled
+        signalled = True
+        if winding_down:
+            return
         if campaign.stop_requested:
             raise _StopNow  # a second signal: do not wait for the state being judged
         campaign.request_stop("interrupted" if signum == signal.SIGINT else "terminated")
@@ -362,62 +371,72 @@ def fuzz(
         )
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    stopped_at_once = False
     try:
-        if quiet or not console.is_terminal:
-            last = [0.0]
-
-            def on_progress(p: Progress) -> None:
-                now = time.monotonic()
-                if not quiet and now - last[0] > 10:
-                    last[0] = now
-                    bugs = sum(t.bugs for t in p.oracles.values())
-                    console.print(
-                        f"pool {p.pool_size}  trials {p.trials}  {p.elapsed_s:.0f} s  "
-                        f"{p.rollouts_per_s:,.0f} rollouts/s  bugs {bugs}",
-                        highlight=False,
-                    )
-
-            summary = campaign.run(on_progress)
-        else:
-            with Live(console=console, refresh_per_second=4, transient=False) as live:
+        stopped_at_once = False
+        try:
+            if quiet or not console.is_terminal:
                 last = [0.0]
 
-                def on_live(p: Progress) -> None:
+                def on_progress(p: Progress) -> None:
                     now = time.monotonic()
-                    if now - last[0] > 0.25:
+                    if not quiet and now - last[0] > 10:
                         last[0] = now
-                        live.update(_progress_table(p, limit))
+                        bugs = sum(t.bugs for t in p.oracles.values())
+                        console.print(
+                            f"pool {p.pool_size}  trials {p.trials}  {p.elapsed_s:.0f} s  "
+                            f"{p.rollouts_per_s:,.0f} rollouts/s  bugs {bugs}",
+                            highlight=False,
+                        )
 
-                summary = campaign.run(on_live)
-                live.update(_progress_table(campaign.progress(), limit))
-    except (PolicyCallError, ExecutorError) as err:
-        # Every record written so far is kept; the message names the policy or the workers.
-        raise fail(f"{err}; the campaign stopped (continue it with --resume {out})") from None
-    except _StopNow:
-        stopped_at_once = True
-        err_console.print(
-            f"stopped at once: every finished record is kept in {out}; the state being "
-            f"judged was dropped (pifuzz fuzz --resume {out} judges it again)",
+                summary = campaign.run(on_progress)
+                winding_down = True
+            else:
+                with Live(console=console, refresh_per_second=4, transient=False) as live:
+                    last = [0.0]
+
+                    def on_live(p: Progress) -> None:
+                        now = time.monotonic()
+                        if now - last[0] > 0.25:
+                            last[0] = now
+                            live.update(_progress_table(p, limit))
+
+                    summary = campaign.run(on_live)
+                    winding_down = True
+                    live.update(_progress_table(campaign.progress(), limit))
+        except (PolicyCallError, ExecutorError) as err:
+            # Every record written so far is kept; the message names the policy or the workers.
+            raise fail(f"{err}; the campaign stopped (continue it with --resume {out})") from None
+        except _StopNow:
+            stopped_at_once = True
+            err_console.print(
+                f"stopped at once: every finished record is kept in {out}; the state being "
+                f"judged was dropped (pifuzz fuzz --resume {out} judges it again)",
+                highlight=False,
+                soft_wrap=True,
+            )
+            raise typer.Exit(130) from None
+        finally:
+            winding_down = True
+            if executor is not None:
+                executor.close(wait=not stopped_at_once)
+            store.close()
+            adapter.close()
+        console.print(summary_table(summary))
+        console.print(
+            f"pool {summary['pool_size']} states, {summary['trials']} trials, "
+            f"{summary['rollouts']:,} rollouts in {summary['elapsed_s']:.1f} s "
+            f"(stopped by {summary['stopped_by']}); records in {out}/",
             highlight=False,
-            soft_wrap=True,
         )
-        raise typer.Exit(130) from None
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-        if executor is not None:
-            executor.close(wait=not stopped_at_once)
-        store.close()
-        adapter.close()
-
-    console.print(summary_table(summary))
-    console.print(
-        f"pool {summary['pool_size']} states, {summary['trials']} trials, "
-        f"{summary['rollouts']:,} rollouts in {summary['elapsed_s']:.1f} s "
-        f"(stopped by {summary['stopped_by']}); records in {out}/",
-        highlight=False,
-    )
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if signalled:
+            # The process is only ending now, and the interpreter's shutdown with torch
+            # loaded takes a moment, in which another Ctrl-C would end it as an uncaught
+            # KeyboardInterrupt (exit -2): the user's stop is already done, so ignore it.
+            # (A Python-level handler would not do: shutdown resets those to the default.)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def register(app: typer.Typer) -> None:
