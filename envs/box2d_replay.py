@@ -20,10 +20,13 @@ checks a terrain edit must pass.
 from __future__ import annotations
 
 import copy
+import math
 from abc import abstractmethod
+from collections import Counter
 from dataclasses import replace
 from typing import Any, ClassVar
 
+import Box2D
 import numpy as np
 from gymnasium.utils import seeding
 from pydantic import BaseModel, ValidationError
@@ -43,6 +46,53 @@ BATCH_WORKERS = 64
 """Simulators stepped side by side in ``rollout_batch`` (larger batches go in chunks)."""
 TRACE_CACHE = 8
 """States whose prefix trace ``from_view`` keeps for comparisons."""
+PARKED_LIMIT = 2 * BATCH_WORKERS
+"""Checked candidates whose simulator is kept where the check left it, ready to roll out:
+an oracle rolls a candidate out right after checking it, and without this every
+candidate's prefix would be replayed twice (a quarter of LunarLander's oracle time)."""
+CONTACT_SKIN = 0.25
+"""World units beyond Box2D's per-step motion bounds within which a changed terrain piece
+counts as near: both fat AABB margins (2 × 0.1), the polygon skin (0.01) and slack."""
+
+
+def _boxes(body: Any) -> list[tuple[float, float, float, float]]:
+    boxes = []
+    for fixture in body.fixtures:
+        for child in range(fixture.shape.childCount):
+            aabb = fixture.GetAABB(child)
+            boxes.append(
+                (aabb.lowerBound.x, aabb.lowerBound.y, aabb.upperBound.x, aabb.upperBound.y)
+            )
+    return boxes
+
+
+def _static_boxes(env: Any) -> Counter[tuple[float, float, float, float]]:
+    """The terrain's pieces as bounding boxes (a multiset): what a terrain edit changes."""
+    return Counter(
+        box for body in env.world.bodies if body.type == Box2D.b2_staticBody
+        for box in _boxes(body)
+    )
+
+
+def _may_touch_changed_terrain(env: Any, reference: Counter[Any]) -> bool:
+    """Could the agent's bodies reach a terrain piece that differs from ``reference``
+    within one world step? Box2D moves a body at most ``b2_maxTranslation`` and turns it
+    at most ``b2_maxRotation`` per step, so a fixture's box grown by that motion (plus
+    the contact margins) bounds everything it can touch. ``False`` proves the probe step
+    past the prefix would match the original's; ``True`` only means it has to be run."""
+    changed = list((_static_boxes(env) - reference).elements())
+    if not changed:
+        return False
+    for body in env.agent_bodies():
+        px, py = body.position
+        for lx, ly, ux, uy in _boxes(body):
+            radius = math.hypot(max(abs(lx - px), abs(ux - px)), max(abs(ly - py), abs(uy - py)))
+            reach = Box2D.b2_maxTranslation + Box2D.b2_maxRotation * radius + CONTACT_SKIN
+            lx, ly, ux, uy = lx - reach, ly - reach, ux + reach, uy + reach
+            for clx, cly, cux, cuy in changed:
+                if clx <= ux and lx <= cux and cly <= uy and ly <= cuy:
+                    return True
+    return False
 
 
 class _Diverged(Exception):
@@ -68,7 +118,8 @@ class ReplayAdapter(EnvAdapter):
     A recipe (``state_class``) is a frozen dataclass with ``reset_seed``, ``terrain``,
     ``actions``, ``reseeds`` and the uncompared caches ``_obs`` and ``_view``. The replay
     env (``env_class``) is a gymnasium env with a ``body_trace()`` of everything physical
-    about the agent's bodies, for exact trajectory checks."""
+    about the agent's bodies, for exact trajectory checks, and ``agent_bodies()``, the
+    Box2D bodies that trace covers."""
 
     env_class: ClassVar[type]
     """The replay env; built with no arguments, or ``render_mode="rgb_array"``."""
@@ -90,10 +141,17 @@ class ReplayAdapter(EnvAdapter):
     domain whose dynamics amplify that (continuous actions into contacts) sets this to
     False, so that batched runs equal one-at-a-time runs and every bug replays."""
 
+    keep_checked_simulators: bool = True
+    """Roll a checked candidate out from the simulator its check left (see
+    ``PARKED_LIMIT``); ``bench/bench_replay_once.py`` turns it off to time the difference."""
+
     def __init__(self) -> None:
         self._env = self.env_class()
         self._scratch_env: Any = None
-        self._traces: dict[Any, list[Any]] = {}
+        self._traces: dict[Any, tuple[list[Any], Counter[Any]]] = {}
+        self._parked: dict[Any, tuple[Any, np.ndarray]] = {}
+        """Checked candidate → (its simulator at the end of its prefix, observation)."""
+        self._spare_envs: list[Any] = []
         self._workers: list[ReplayAdapter] = []
         self._render_env: Any = None
         self.observation_space = self._env.observation_space
@@ -195,7 +253,13 @@ class ReplayAdapter(EnvAdapter):
         return self.state_class(reset_seed=int(rng.integers(0, 2**31 - 1)))
 
     def set_state(self, state: Any) -> None:
-        self._obs = self._replay(self._env, state)
+        parked = self._parked.pop(state, None)
+        if parked is None:
+            self._obs = self._replay(self._env, state)
+        else:
+            self._spare_envs.append(self._env)
+            self._env, obs = parked
+            self._obs = np.array(obs)
         self._base = state
         self._actions = []
         self._reseeds = []
@@ -262,40 +326,68 @@ class ReplayAdapter(EnvAdapter):
         self._check_and_cache(state, candidate)
         return candidate
 
-    def _reference_trace(self, state: Any) -> list[Any]:
-        """The body trace of ``state``'s prefix plus one probe step, memoised for the few
-        most recent states (an oracle checks hundreds of candidates of one state)."""
-        trace = self._traces.pop(state, None)
-        if trace is None:
-            trace = []
+    def _reference_trace(self, state: Any) -> tuple[list[Any], Counter[Any]]:
+        """The body trace of ``state``'s prefix plus one probe step, and its terrain's
+        pieces at the end of the prefix; memoised for the few most recent states (an
+        oracle checks hundreds of candidates of one state)."""
+        reference = self._traces.pop(state, None)
+        if reference is None:
+            trace: list[Any] = []
             obs = self._replay(self._scratch, state, trace=trace)
             if state._obs is None or state._view is None:
                 object.__setattr__(state, "_obs", obs)
                 object.__setattr__(state, "_view", self._snapshot(self._scratch))
+            terrain = _static_boxes(self._scratch)
             self._scratch.step(self.probe_action)
             trace.append(self._scratch.body_trace())
-        self._traces[state] = trace
+            reference = (trace, terrain)
+        self._traces[state] = reference
         while len(self._traces) > TRACE_CACHE:
             self._traces.pop(next(iter(self._traces)))
-        return trace
+        return reference
 
     def _check_and_cache(self, state: Any, candidate: Any) -> None:
         """Replay ``candidate`` once, stopping at the first world step whose bodies differ
-        from ``state``'s (including one probe step past the prefix: a surface raised into
-        the agent's path would only act on the next step), and fill its caches."""
-        reference = self._reference_trace(state)
+        from ``state``'s, and fill its caches. Past the prefix a surface raised into the
+        agent's path would only act on the next step: where the agent could reach a
+        changed terrain piece within that step, one probe step is compared too; where it
+        cannot, the simulator is parked as it is, and the candidate's rollout starts
+        from it instead of replaying the prefix again."""
+        trace, terrain = self._reference_trace(state)
+        env = self._spare_envs.pop() if self._spare_envs else self.env_class()
+        parked = False
         try:
-            obs = self._replay(self._scratch, candidate, reference=reference)
-            view = self._snapshot(self._scratch)
-            self._scratch.step(self.probe_action)
-            _record(self._scratch, len(reference) - 1, None, reference)
+            obs = self._replay(env, candidate, reference=trace)
+            view = self._snapshot(env)
+            if (
+                self.keep_checked_simulators
+                and candidate.actions
+                and not _may_touch_changed_terrain(env, terrain)
+            ):
+                self._park(candidate, env, obs)
+                parked = True
+            else:
+                env.step(self.probe_action)
+                _record(env, len(trace) - 1, None, trace)
         except _Diverged as err:
             raise CandidateRejected(
                 f"the {self.body} touched the changed terrain at world step {err.step} of the "
                 f"{len(state.actions)}-step prefix (or would on the next step)"
             ) from None
+        finally:
+            if not parked:
+                self._spare_envs.append(env)
         object.__setattr__(candidate, "_obs", obs)
         object.__setattr__(candidate, "_view", view)
+
+    def _park(self, candidate: Any, env: Any, obs: np.ndarray) -> None:
+        old = self._parked.pop(candidate, None)
+        if old is not None:
+            self._spare_envs.append(old[0])
+        self._parked[candidate] = (env, obs)
+        while len(self._parked) > PARKED_LIMIT:
+            self._spare_envs.append(self._parked.pop(next(iter(self._parked)))[0])
+        del self._spare_envs[PARKED_LIMIT:]
 
     def rollout_batch(self, states: list[Any], seeds: list[int], act: ActFn) -> list[Run]:
         """Runs of many (state, seed) pairs with one ``act`` call per step for all live
@@ -317,8 +409,13 @@ class ReplayAdapter(EnvAdapter):
         runs = [Run(outcome=Outcome.TRUNCATED, steps=0) for _ in pairs]
         discount = [1.0] * len(pairs)
         for worker, (state, seed) in zip(workers, pairs, strict=True):
+            parked = self._parked.pop(state, None)
+            if parked is not None:
+                worker._parked[state] = parked  # its set_state starts from it
             worker.set_state(state)
             worker.set_seed(seed)
+            self._spare_envs += worker._spare_envs
+            worker._spare_envs.clear()
         live = list(range(len(pairs)))
         for step in range(self.max_steps):
             if not live:
@@ -373,8 +470,11 @@ class ReplayAdapter(EnvAdapter):
         return np.asarray(self._render_env.render(), dtype=np.uint8)
 
     def close(self) -> None:
-        for env in (self._env, self._scratch_env, self._render_env):
+        parked = [env for env, _ in self._parked.values()]
+        for env in (self._env, self._scratch_env, self._render_env, *parked, *self._spare_envs):
             if env is not None:
                 env.close()
+        self._parked.clear()
+        self._spare_envs.clear()
         for worker in self._workers:
             worker.close()

@@ -109,6 +109,9 @@ class ReplayWalker(BipedalWalker):
             self.terrain_poly.append(([*edge, (edge[1][0], 0), (edge[0][0], 0)], (102, 153, 76)))
         self.terrain.reverse()
 
+    def agent_bodies(self) -> tuple[Any, ...]:
+        return (self.hull, *self.legs)
+
     def body_trace(self) -> tuple[Any, ...]:
         """Everything physical about hull and legs, for exact trajectory checks."""
         items: list[Any] = [self.game_over]

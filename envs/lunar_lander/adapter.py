@@ -154,6 +154,9 @@ class ReplayLander(LunarLander):
         self.moon.color1 = (0.0, 0.0, 0.0)
         self.moon.color2 = (0.0, 0.0, 0.0)
 
+    def agent_bodies(self) -> tuple[Any, ...]:
+        return (self.lander, *self.legs)
+
     def body_trace(self) -> tuple[Any, ...]:
         """Everything physical about the lander and legs, for exact trajectory checks."""
         items: list[Any] = [self.game_over]

@@ -257,3 +257,73 @@ def test_rollout_batch_equals_single_rollouts(adapter: LunarLanderAdapter) -> No
     ]
     assert batched == single
     assert batched[0].actions != batched[2].actions or batched[0].steps != batched[2].steps
+
+
+def test_a_checked_candidate_rolls_out_from_the_simulator_its_check_left(
+    adapter: LunarLanderAdapter,
+) -> None:
+    """Where the lander cannot reach the changed surface within a step, the check's
+    replay is kept and the candidate's rollout starts from it (instead of replaying the
+    prefix a second time). Its runs must be the runs a fresh replay gives, on the single
+    and on the batched path, in this adapter and in a new one."""
+    from pifuzz_dsl.engine.rollout import single_rollout
+
+    state = load(adapter, "in_flight")
+    view = adapter.to_view(state)
+    for i in HELIPAD_CHUNKS:
+        view["terrain"][i]["height"] -= 0.5  # some 10 units below the lander
+    candidate = adapter.from_view(state, view)
+    assert candidate in adapter._parked
+    from_check = single_rollout(adapter, linear_pilot, candidate, 7)
+    assert candidate not in adapter._parked
+    assert single_rollout(adapter, linear_pilot, candidate, 7) == from_check
+    fresh = LunarLanderAdapter()
+    again = fresh.state_from_json(json.loads(json.dumps(adapter.state_to_json(candidate))))
+    assert single_rollout(fresh, linear_pilot, again, 7) == from_check
+
+    candidate = adapter.from_view(state, view)
+    assert candidate in adapter._parked
+    assert adapter.rollout_batch([candidate, candidate], [7, 8], linear_pilot) == [
+        from_check,
+        single_rollout(fresh, linear_pilot, again, 8),
+    ]
+    assert candidate not in adapter._parked
+
+
+def test_a_candidate_the_lander_could_reach_next_step_gets_the_probe_step(
+    adapter: LunarLanderAdapter,
+) -> None:
+    state = load(adapter, "touched_down")
+    view = adapter.to_view(state)
+    view["terrain"][7]["height"] -= 0.3  # beside the pad the lander stands on
+    assert adapter.from_view(state, view) not in adapter._parked
+    view = adapter.to_view(state)
+    view["terrain"][0]["height"] -= 0.3  # 9 units to its left
+    assert adapter.from_view(state, view) in adapter._parked
+
+
+def test_a_kept_candidate_would_have_passed_the_probe_step(adapter: LunarLanderAdapter) -> None:
+    """Keeping a candidate skips the probe step past its prefix; the reach bound must
+    make that safe: for random surface edits of states high and low, every kept
+    candidate's probe step matches the original state's."""
+    rng = np.random.default_rng(3)
+    kept = 0
+    for name in ("in_flight", "touched_down"):
+        state = load(adapter, name)
+        trace, _ = adapter._reference_trace(state)
+        for _ in range(25):
+            view = adapter.to_view(state)
+            for i in rng.choice(CHUNKS, size=3, replace=False):
+                view["terrain"][i]["height"] += float(rng.uniform(-1.0, 1.0))
+            try:
+                candidate = adapter.from_view(state, view)
+            except CandidateRejected:
+                continue
+            if candidate not in adapter._parked:
+                continue
+            kept += 1
+            env = adapter.env_class()
+            adapter._replay(env, candidate)
+            env.step(adapter.probe_action)
+            assert env.body_trace() == trace[-1]
+    assert kept >= 10
