@@ -49,7 +49,8 @@ TRACE_CACHE = 8
 PARKED_LIMIT = 2 * BATCH_WORKERS
 """Checked candidates whose simulator is kept where the check left it, ready to roll out:
 an oracle rolls a candidate out right after checking it, and without this every
-candidate's prefix would be replayed twice (a quarter of LunarLander's oracle time)."""
+candidate's prefix would be replayed twice (1.16× on LunarLander's MMSeedBugBasic,
+``bench/bench_replay_once.py``)."""
 CONTACT_SKIN = 0.25
 """World units beyond Box2D's per-step motion bounds within which a changed terrain piece
 counts as near: both fat AABB margins (2 × 0.1), the polygon skin (0.01) and slack."""
