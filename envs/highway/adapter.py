@@ -62,6 +62,11 @@ from pifuzz_dsl.engine.adapter import (
 
 _REWARD = {StepOutcome.CRASH: REWARD_CRASH, StepOutcome.SUCCESS: REWARD_SUCCESS}
 _OUTCOME = {StepOutcome.CRASH: Outcome.FAILURE, StepOutcome.SUCCESS: Outcome.SUCCESS}
+_OUTCOME_BY_CODE = {int(StepOutcome.RUNNING): Outcome.TRUNCATED} | {
+    int(code): outcome for code, outcome in _OUTCOME.items()
+}
+"""A batched run's outcome by its last step's code (still running: cut at the horizon)."""
+_REWARD_BY_CODE = {int(code): reward for code, reward in _REWARD.items()}
 
 
 def lane_speed(view: View, lane: int) -> int:
@@ -276,12 +281,15 @@ class HighwayAdapter(EnvAdapter):
         dropped. Returns exactly what ``rollout`` returns for each (state, seed)."""
         if len(states) != len(seeds):
             raise ValueError(f"{len(states)} states but {len(seeds)} seeds")
-        runs = [Run(outcome=Outcome.TRUNCATED, steps=0) for _ in states]
         if not states:
-            return runs
+            return []
+        n = len(states)
         batch = StateBatch.from_states(list(states))
         seed_arr = np.array([normalize_seed(s) for s in seeds], dtype=np.uint64)
-        live = np.arange(len(states))
+        live = np.arange(n)
+        taken: list[np.ndarray] = []  # per step: every run's action (-1 once it ended)
+        end_step = np.zeros(n, dtype=np.int64)
+        end_code = np.full(n, int(StepOutcome.RUNNING), dtype=np.int64)  # RUNNING: truncated
         steps = 0
         while live.size:
             obs = observe_batch(batch)
@@ -290,22 +298,22 @@ class HighwayAdapter(EnvAdapter):
                 raise ValueError(f"act returned {actions.shape[0]} actions for {live.size} runs")
             batch, codes = step_batch(batch, actions, seed_arr[live])
             steps += 1
-            disc = GAMMA ** (steps - 1)
-            keep = np.ones(live.size, dtype=bool)
-            for i, idx in enumerate(live):
-                run = runs[idx]
-                run.actions.append(int(actions[i]))
-                run.steps = steps
-                code = StepOutcome(int(codes[i]))
-                if code != StepOutcome.RUNNING:
-                    run.discounted_return += disc * _REWARD[code]
-                    run.outcome = _OUTCOME[code]
-                    keep[i] = False
-                elif steps >= self.max_steps:
-                    run.outcome = Outcome.TRUNCATED
-                    keep[i] = False
+            column = np.full(n, -1, dtype=np.int64)
+            column[live] = actions
+            taken.append(column)
+            ended = (codes != StepOutcome.RUNNING) | (steps >= self.max_steps)
+            end_step[live[ended]] = steps
+            end_code[live[ended]] = codes[ended]
+            keep = ~ended
             batch = batch.take(np.nonzero(keep)[0])
             live = live[keep]
+        history = np.stack(taken, axis=1).tolist()  # per run: its actions, then -1s
+        runs = []
+        for actions_i, k, code in zip(history, end_step.tolist(), end_code.tolist(), strict=True):
+            run = Run(outcome=_OUTCOME_BY_CODE[code], steps=k, actions=actions_i[:k])
+            if code != StepOutcome.RUNNING:
+                run.discounted_return += GAMMA ** (k - 1) * _REWARD_BY_CODE[code]
+            runs.append(run)
         return runs
 
     def solvable(self, state: HighwayState, seed: int) -> bool:

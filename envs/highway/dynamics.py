@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import enum
 import functools
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -206,6 +207,29 @@ def first_contact(first_half: bool, second_half: bool, v: int, w: int, delta: in
     return -1
 
 
+def _first_contact_table() -> np.ndarray:
+    """``FIRST_CONTACT[first, second, v, w, delta + REACH]`` = ``first_contact(...)`` for
+    every argument, so that the batched step looks up one entry per car instead of
+    comparing 61 time samples per car."""
+    oa = OFFSETS[:, None, None, :]  # (v, 1, 1, K)
+    oc = OFFSETS[None, :, None, :]  # (1, w, 1, K)
+    delta = np.arange(-REACH, REACH + 1)[None, None, :, None]
+    meet = oa == delta + oc  # (v, w, delta, K)
+    first_half = np.arange(N_SAMPLES) < HALF
+    table = np.full((2, 2, *meet.shape[:3]), -1, dtype=np.int64)
+    for first in (0, 1):
+        for second in (0, 1):
+            in_lane = np.where(first_half, bool(first), bool(second))
+            hit = meet & in_lane
+            table[first, second] = np.where(hit.any(axis=3), hit.argmax(axis=3), -1)
+    return table
+
+
+REACH = 7
+"""Cells beyond which no car can meet the agent within a step (both move ≤ 6 cells)."""
+FIRST_CONTACT = _first_contact_table()
+
+
 def crash_scalar(
     cell: int, lane_old: int, lane_new: int, v: int, cars: list[tuple[int, int, int]]
 ) -> bool:
@@ -218,7 +242,7 @@ def crash_scalar(
         if not (first or second):
             continue
         delta = cell_c - cell
-        if delta < -7 or delta > 7:
+        if delta < -REACH or delta > REACH:
             continue
         k = first_contact(first, second, v, w, delta)
         if k >= 0 and cell + oa[k] < ROAD_LENGTH:
@@ -314,13 +338,20 @@ class StateBatch:
 
     @classmethod
     def from_states(cls, states: list[HighwayState]) -> StateBatch:
+        def cars(field: str) -> np.ndarray:
+            flat = itertools.chain.from_iterable(getattr(s, field) for s in states)
+            return np.fromiter(flat, dtype=np.int64, count=len(states) * MAX_CARS).reshape(
+                -1, MAX_CARS
+            )
+
+        ego = itertools.chain.from_iterable((s.ego_lane, s.ego_cell, s.ego_speed) for s in states)
         return cls(
-            t=np.array([s.t for s in states], dtype=np.int64),
-            ego=np.array([(s.ego_lane, s.ego_cell, s.ego_speed) for s in states], dtype=np.int64),
-            status=np.array([s.status for s in states], dtype=np.int64).reshape(-1, MAX_CARS),
-            lane=np.array([s.lane for s in states], dtype=np.int64).reshape(-1, MAX_CARS),
-            cell=np.array([s.cell for s in states], dtype=np.int64).reshape(-1, MAX_CARS),
-            speed=np.array([s.speed for s in states], dtype=np.int64).reshape(-1, MAX_CARS),
+            t=np.fromiter((s.t for s in states), dtype=np.int64, count=len(states)),
+            ego=np.fromiter(ego, dtype=np.int64, count=3 * len(states)).reshape(-1, 3),
+            status=cars("status"),
+            lane=cars("lane"),
+            cell=cars("cell"),
+            speed=cars("speed"),
         )
 
     def state(self, i: int) -> HighwayState:
@@ -358,18 +389,23 @@ def step_batch(
     lane_new = lane + (a == Action.CHANGE_RIGHT) - (a == Action.CHANGE_LEFT)
     off_road = (lane_new < 0) | (lane_new >= N_LANES)
 
-    k_lane = np.arange(N_SAMPLES) < HALF
-    agent_pos = cell[:, None] + OFFSETS[v_new]  # (B, K)
-    agent_lane = np.where(k_lane[None, :], lane[:, None], lane_new[:, None])  # (B, K)
+    # crash_scalar, one table lookup per car: the earliest shared cell, and whether the
+    # agent is still on the road there (its position only grows within a step).
     on = batch.status == ON
-    car_pos = batch.cell[:, :, None] + OFFSETS[batch.speed]  # (B, N, K)
-    hit = (
-        (car_pos == agent_pos[:, None, :])
-        & (batch.lane[:, :, None] == agent_lane[:, None, :])
-        & (agent_pos < ROAD_LENGTH)[:, None, :]
-        & on[:, :, None]
-    )
-    crash = off_road | hit.any(axis=(1, 2))
+    first = on & (batch.lane == lane[:, None])  # (B, N)
+    second = on & (batch.lane == lane_new[:, None])
+    delta = batch.cell - cell[:, None]
+    near = (first | second) & (delta >= -REACH) & (delta <= REACH)
+    k = FIRST_CONTACT[
+        first.astype(np.int64),
+        second.astype(np.int64),
+        v_new[:, None],
+        batch.speed,
+        np.clip(delta + REACH, 0, 2 * REACH),
+    ]
+    contact = near & (k >= 0)
+    on_road = cell[:, None] + OFFSETS[v_new[:, None], np.maximum(k, 0)] < ROAD_LENGTH
+    crash = off_road | (contact & on_road).any(axis=1)
     # an off-road change leaves the agent where it was; the traffic moves on as usual
     v_new = np.where(off_road, v, v_new)
     lane_new = np.where(off_road, lane, lane_new)

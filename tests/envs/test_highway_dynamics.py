@@ -9,22 +9,28 @@ import pytest
 
 from envs.highway.dynamics import (
     EMPTY,
+    FIRST_CONTACT,
     LANE_SPEEDS,
     MAX_CARS,
     N_INITIAL_CARS,
+    N_SAMPLES,
     ON,
     P_ENTER,
+    REACH,
     START_CELL,
     START_CLEAR,
     WAITING,
     Action,
     HighwayState,
+    StateBatch,
     StepOutcome,
     entry_guard,
     entry_uniform,
     entry_uniform_batch,
+    first_contact,
     make_state,
     random_initial_state,
+    step_batch,
     step_scalar,
 )
 from tests.envs.highway_fixtures import load, walked_states
@@ -225,3 +231,36 @@ def test_entry_frequency_matches_p_enter() -> None:
     entered = [step_scalar(s, Action.KEEP, seed)[0].status[:8] for seed in range(500)]
     rate = np.mean([[x == ON for x in row] for row in entered])
     assert abs(rate - P_ENTER) < 0.03
+
+
+def test_the_first_contact_table_is_the_scalar_search() -> None:
+    for first, second, v, w in itertools.product((0, 1), (0, 1), range(6), range(6)):
+        for delta in range(-REACH, REACH + 1):
+            k = int(FIRST_CONTACT[first, second, v, w, delta + REACH])
+            assert k == first_contact(bool(first), bool(second), v, w, delta)
+            assert -1 <= k < N_SAMPLES
+        for beyond in range(REACH + 1, REACH + 12):  # REACH is far enough
+            for delta in (beyond, -beyond):
+                assert first_contact(bool(first), bool(second), v, w, delta) == -1
+
+
+def test_a_batched_step_is_the_scalar_step_for_every_action() -> None:
+    """Walked states (cars near and far, in both lanes, near the road's end) under all
+    five actions, off-road changes included: new states and outcomes agree one by one."""
+    near_the_end = [
+        make_state((lane, cell, speed), [(1, 99, 1), (0, 95, 5)])
+        for lane, cell, speed in itertools.product((0, 1), (93, 95, 97, 98), (2, 4))
+    ]
+    fixtures = [load(n) for n in ("blocked_unsolvable", "rear_fast_car", "waiting_cars")]
+    states = walked_states(120, seed=8) + fixtures + near_the_end
+    rng = np.random.default_rng(2)
+    pairs = [(s, a) for s in states for a in Action]
+    seeds = rng.integers(0, 2**63, size=len(pairs), dtype=np.uint64)
+    batch = StateBatch.from_states([s for s, _ in pairs])
+    nxt, codes = step_batch(batch, np.array([int(a) for _, a in pairs]), seeds)
+    outcomes = set()
+    for i, ((s, a), seed) in enumerate(zip(pairs, seeds, strict=True)):
+        expected, outcome = step_scalar(s, a, int(seed))
+        assert nxt.state(i) == expected and codes[i] == outcome, (s, a)
+        outcomes.add(outcome)
+    assert outcomes == set(StepOutcome)
