@@ -101,7 +101,7 @@ FULL = BenchSizes(
     },
     fuzzer_added=250,
     fuzzer_added_div0=10000,
-    executor_pools={"highway": 60, "lunar_lander": 16, "bipedal_walker": 4},
+    executor_pools={"highway": 60, "lunar_lander": 32, "bipedal_walker": 10},
 )
 TINY = BenchSizes(
     name="tiny",
