@@ -37,7 +37,9 @@ import numpy as np
 
 from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
 from pifuzz_dsl.compiler.compile import IR_VERSION, canonical_json, compile_path, ir_hash
+from pifuzz_dsl.compiler.order import OrderError, compare_views, direction_holds, set_paths
 from pifuzz_dsl.compiler.settings import Settings
+from pifuzz_dsl.compiler.view_check import view_violation
 from pifuzz_dsl.language.diagnostics import Diagnostic
 
 View = dict[str, Any]
@@ -68,9 +70,19 @@ class Applied:
     picked: dict[str, int]
 
 
+RejectionKind = Literal["guard", "not_applicable", "bounds", "outside_spec", "direction",
+                        "error"]
+"""Why a candidate was not made: a ``require`` failed (guard); nothing to pick
+(not_applicable); a value left its declared domain (bounds); the input state does not fit
+the spec's declared state (outside_spec); the candidate does not go the operation's
+direction in the concrete ``harder when`` order (direction); evaluating the operation
+raised (error). The last three mean the static proof did not cover this state: the
+runtime refuses the candidate rather than let it become a false bug."""
+
+
 @dataclass(frozen=True)
 class Rejected:
-    kind: Literal["guard", "not_applicable", "bounds"]
+    kind: RejectionKind
     reason: str
     guard_source: str | None = None
 
@@ -419,19 +431,52 @@ def _copy(x: Any) -> Any:
     return x
 
 
-class Operator:
-    """One `relax` or `unrelax` operation, ready to apply."""
+@dataclass(frozen=True)
+class SpecFacts:
+    """What the spec declares that every application is checked against at run time:
+    the state's variables (types, bounds, capacities) and the ``harder when`` entries."""
 
-    def __init__(self, ir: dict[str, Any]) -> None:
+    variables: dict[str, Any]
+    harder: list[dict[str, Any]]
+    sets: frozenset[str] = frozenset()
+
+    @staticmethod
+    def of(ir: dict[str, Any]) -> SpecFacts:
+        variables = dict(ir["variables"])
+        return SpecFacts(variables, list(ir["harder"]), set_paths(variables))
+
+
+class Operator:
+    """One `relax` or `unrelax` operation, ready to apply.
+
+    With ``facts`` (as every operator of a loaded spec has), ``apply`` checks concretely
+    what the compiler proved: the input view fits the declared state, the candidate fits
+    it too, and the candidate lies on the operation's side of the ``harder when`` order.
+    The proof makes these checks redundant; they make a hole in it cost a rejected
+    candidate (counted by kind) instead of a false bug report.
+    """
+
+    def __init__(self, ir: dict[str, Any], facts: SpecFacts | None = None) -> None:
         self.name: str = ir["name"]
         self.description: str = ir["description"]
         self.direction: Literal["relax", "unrelax"] = ir["direction"]
         self.source: str = ir["source"]
         self.unchecked: bool = bool(ir.get("unchecked", False))
+        self.facts = facts
         self._body = [_stmt(s) for s in ir["body"]]
+        self._fits: View | None = None  # the last input view found to fit the declared state
 
-    def apply(self, view: View, rng: np.random.Generator, helpers: Helpers | None = None
-              ) -> Applied | Rejected:
+    def apply(self, view: View, rng: np.random.Generator, helpers: Helpers | None = None,
+              *, check: bool = True) -> Applied | Rejected:
+        """``check=False`` skips the concrete checks: the differential tests use it to
+        test the static proof alone."""
+        facts = self.facts if check else None
+        if facts is not None and view is not self._fits:
+            why = view_violation(view, facts.variables)
+            if why is not None:
+                return Rejected("outside_spec", f"the state does not fit the spec: {why}",
+                                self.source)
+            self._fits = view  # a state's view is reused by every candidate drawn from it
         work = _copy(view)
         run = _Run(rng)
         loc: dict[str, Any] = {"@helpers": helpers or {}}
@@ -440,6 +485,24 @@ class Operator:
                 s(work, loc, run)
         except _Reject as r:
             return Rejected(r.kind, r.reason, r.source)  # type: ignore[arg-type]
+        except IRError:
+            raise
+        except (ArithmeticError, LookupError, TypeError, ValueError, RecursionError) as exc:
+            return Rejected("error", f"{self.source}: {type(exc).__name__}: {exc}",
+                            self.source)
+        if facts is not None:
+            why = view_violation(work, facts.variables)
+            if why is not None:
+                return Rejected("bounds", f"the candidate does not fit the spec: {why}",
+                                self.source)
+            try:
+                relation = compare_views(view, work, facts.harder, sets=facts.sets)
+            except OrderError as exc:
+                return Rejected("error", f"{self.source}: {exc}", self.source)
+            if not direction_holds(self.direction, relation):
+                return Rejected("direction", f"the candidate is {relation} than its state "
+                                f"in the `harder when` order, not what a {self.direction} "
+                                "may make", self.source)
         return Applied(work, run.params, run.picked)
 
     def __repr__(self) -> str:
@@ -488,7 +551,8 @@ def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True) -> Co
     if verify_hash and ir.get("ir_hash") != ir_hash(ir):
         raise IRError("IR hash mismatch: the file was edited after compilation; recompile")
     try:
-        ops = [Operator(o) for o in ir["operators"]]
+        facts = SpecFacts.of(ir)
+        ops = [Operator(o, facts) for o in ir["operators"]]
         adapter = ir["adapter"]
         return CompiledSpec(
             ir=ir,
