@@ -141,7 +141,7 @@ def _dynamic(path: Path, r: CompileResult, policy: str | None, samples: int, see
     if r.ir is None:
         typer.echo(f"{r.file}: not checked dynamically (it does not compile)", err=True)
         return []
-    compiled = runtime.load_ir(r.ir)
+    compiled = runtime.load_ir(r.ir, reprove=False)  # just compiled
     if not compiled.adapter:
         typer.echo(f"{r.file}: not checked dynamically (no adapter binding)", err=True)
         return []

@@ -33,7 +33,10 @@ from pifuzz_dsl.schema import (
     StateSchema,
 )
 
-IR_VERSION = 1
+IR_VERSION = 2
+"""2: the IR embeds its spec's source (``spec_source``), so a loader can re-prove it.
+Version 1 IRs still load when their spec file is found with the recorded sha256."""
+READABLE_IR_VERSIONS = (1, 2)
 
 
 @dataclass
@@ -82,8 +85,13 @@ def compile_bytes(data: bytes, file: str,
     text = decode_source(data, bag)
     if text is None:
         return CompileResult(file, None, bag)
-    return compile_text(text, file, allowed_prefixes, bag=bag,
-                        sha=hashlib.sha256(data).hexdigest())
+    result = compile_text(text, file, allowed_prefixes, bag=bag,
+                          sha=hashlib.sha256(data).hexdigest())
+    if result.ir is not None:
+        # the exact bytes (a BOM included), so the embedded source hashes to spec_sha256
+        result.ir["spec_source"] = data.decode("utf-8")
+        result.ir["ir_hash"] = ir_hash(result.ir)
+    return result
 
 
 def compile_text(text: str, file: str = "<spec>",
@@ -190,6 +198,7 @@ class _Compiler:
             ],
             "settings": settings.model_dump(),
             "operators": [i.ir for i in infos],
+            "spec_source": self.text,
         }
         ir["ir_hash"] = ir_hash(ir)
         self.result.ir = ir

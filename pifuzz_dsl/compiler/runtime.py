@@ -36,11 +36,20 @@ from typing import Any, Literal
 import numpy as np
 
 from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
-from pifuzz_dsl.compiler.compile import IR_VERSION, canonical_json, compile_path, ir_hash
+from pifuzz_dsl.compiler.compile import (
+    READABLE_IR_VERSIONS,
+    canonical_json,
+    compile_bytes,
+    compile_path,
+    ir_hash,
+)
 from pifuzz_dsl.compiler.order import OrderError, compare_views, direction_holds, set_paths
 from pifuzz_dsl.compiler.settings import Settings
 from pifuzz_dsl.compiler.view_check import view_violation
 from pifuzz_dsl.language.diagnostics import Diagnostic
+
+MAX_SPEC_BYTES = 4 * 1024 * 1024
+"""A version 1 IR's spec file is read for re-proof only up to this size."""
 
 View = dict[str, Any]
 Helpers = dict[str, Callable[..., Any]]
@@ -534,22 +543,33 @@ class CompiledSpec:
         return canonical_json(self.ir)
 
 
-def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True) -> CompiledSpec:
-    """Load IR from a path or a dict; checks ``ir_version`` and the hash."""
+def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True, *,
+            reprove: bool = True,
+            allowed_prefixes: tuple[str, ...] = DEFAULT_ALLOWED_PREFIXES) -> CompiledSpec:
+    """Load IR from a path or a dict.
+
+    An IR is untrusted input: its hash is a checksum anyone can recompute, not a
+    signature. So unless ``reprove`` is off (the compiler's own output, just made), the
+    spec source it embeds is compiled again and the result must equal the IR: operators
+    whose bodies were swapped, a setting edited, a bound widened, all fail the comparison,
+    whatever the hash says. ``IRError`` says why."""
     if isinstance(source, dict):
         ir = source
     else:
         try:
             ir = json.loads(Path(source).read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
             raise IRError(f"{source}: cannot read IR: {exc}") from None
     if not isinstance(ir, dict):
         raise IRError("IR must be a JSON object")
-    if ir.get("ir_version") != IR_VERSION:
+    if ir.get("ir_version") not in READABLE_IR_VERSIONS:
         raise IRError(f"IR version {ir.get('ir_version')!r} is not supported (this runtime "
-                      f"reads version {IR_VERSION}); recompile the spec")
+                      f"reads versions {', '.join(map(str, READABLE_IR_VERSIONS))}); "
+                      "recompile the spec")
     if verify_hash and ir.get("ir_hash") != ir_hash(ir):
         raise IRError("IR hash mismatch: the file was edited after compilation; recompile")
+    if reprove:
+        _reprove(ir, allowed_prefixes)
     try:
         facts = SpecFacts.of(ir)
         ops = [Operator(o, facts) for o in ir["operators"]]
@@ -568,8 +588,59 @@ def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True) -> Co
             relaxations=[o for o in ops if o.direction == "relax"],
             unrelaxations=[o for o in ops if o.direction == "unrelax"],
         )
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise IRError(f"malformed IR: {type(exc).__name__}: {exc}") from None
+
+
+_NOT_COMPARED = ("ir_version", "ir_hash", "spec_source", "settings")
+"""Settings are not part of any proof (a budget or a probability cannot make a report
+false), and overriding them in the IR is how ``bench`` hands workers its sizes; they are
+validated by the ``Settings`` model instead."""
+
+
+def _spec_bytes(ir: dict[str, Any]) -> bytes:
+    """The spec the IR claims to come from: embedded (version 2), or for a version 1 IR the
+    recorded source file, if it still has the recorded sha256."""
+    sha = ir.get("spec_sha256")
+    embedded = ir.get("spec_source")
+    if isinstance(embedded, str):
+        data = embedded.encode("utf-8")
+        if hashlib.sha256(data).hexdigest() != sha:
+            raise IRError("the IR's embedded spec source does not match its spec_sha256: "
+                          "the IR was edited after compilation; recompile the spec")
+        return data
+    file = (ir.get("source") or {}).get("file") if isinstance(ir.get("source"), dict) else None
+    if isinstance(file, str):
+        try:
+            path = Path(file)
+            if path.is_file() and path.stat().st_size <= MAX_SPEC_BYTES:
+                data = path.read_bytes()
+                if hashlib.sha256(data).hexdigest() == sha:
+                    return data
+        except OSError:
+            pass
+    raise IRError(f"this IR (version {ir.get('ir_version')}) carries no spec source, and its "
+                  f"spec {file!r} is not found with the recorded sha256, so its proofs cannot "
+                  "be checked; recompile the spec (pifuzz compile SPEC -o IR)")
+
+
+def _reprove(ir: dict[str, Any], allowed_prefixes: tuple[str, ...]) -> None:
+    data = _spec_bytes(ir)
+    file = ir["source"]["file"] if isinstance(ir.get("source"), dict) else "<ir>"
+    result = compile_bytes(data, str(file), allowed_prefixes)
+    if result.ir is None:
+        first = next((d for d in result.bag.sorted() if d.severity == "error"), None)
+        why = f"{first.location()}: {first.code} {first.message}" if first else "errors"
+        raise IRError(f"the IR's spec does not compile ({why}); its operators are not "
+                      "proven")
+    fresh = result.ir
+    for key in sorted(set(fresh) | set(ir)):
+        if key in _NOT_COMPARED:
+            continue
+        if canonical_json(fresh.get(key)) != canonical_json(ir.get(key)):
+            raise IRError(f"the IR's `{key}` differs from what its spec source compiles to: "
+                          "the IR was edited after compilation (or the adapter's schema "
+                          "changed since); recompile the spec")
 
 
 def compile_file(path: str | Path,
@@ -578,7 +649,7 @@ def compile_file(path: str | Path,
     result = compile_path(path, allowed_prefixes=allowed_prefixes)
     if result.ir is None:
         raise CompileError(result.bag.sorted(), {result.file: result.text or ""})
-    return load_ir(result.ir)
+    return load_ir(result.ir, reprove=False)
 
 
 def spec_sha256(data: bytes) -> str:

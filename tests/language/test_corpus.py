@@ -244,7 +244,7 @@ def test_guards_run_in_statement_order() -> None:
     view = {"lander": {"x": 10.0, "y": y},
             "terrain": [{"x": 2.0 * i, "height": 0.1} for i in range(11)]}
     after = next(o for o in load_ir(ir).unrelaxations if o.name == "raise_surface")
-    before = next(o for o in load_ir(moved, verify_hash=False).unrelaxations
+    before = next(o for o in load_ir(moved, verify_hash=False, reprove=False).unrelaxations
                   if o.name == "raise_surface")
     rejected = 0
     for seed in range(20):
