@@ -23,7 +23,7 @@ SPECS = sorted((ROOT / "tests" / "fixtures" / "specs" / "valid").glob("*.relax")
 )
 IDS = [p.stem for p in SPECS]
 
-SOURCE_DEPENDENT = {"spec_sha256", "ir_hash", "src", "source", "text"}
+SOURCE_DEPENDENT = {"spec_sha256", "ir_hash", "src", "source", "text", "spec_source"}
 """IR keys whose value depends on the source text itself, not on what it means."""
 
 
