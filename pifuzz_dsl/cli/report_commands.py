@@ -3,12 +3,13 @@
 Both commands only read a campaign folder. Heavy imports (matplotlib, torch through the
 policy loader) happen inside the commands so that ``pifuzz --help`` and the other
 commands stay fast. A user's mistake (a missing folder, a bad index) is one line on
-stderr and exit status 2; ``replay`` exits 0 when the verdict reproduces and 1 when it
-does not.
+stderr and exit status 2; ``replay`` exits 0 when every check of the record's claim
+passes and 1 when one does not.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -126,17 +127,23 @@ def replay(
     ] = None,
     replay_all: Annotated[
         bool,
-        typer.Option("--all", help="Replay every record of bugs.jsonl and print a tally."),
+        typer.Option("--all", help="Verify every record of bugs.jsonl; a tally per oracle."),
     ] = False,
     trust_pickle: Annotated[bool, typer.Option("--trust-pickle", help=TRUST_PICKLE_HELP)] = False,
 ) -> None:
-    """Re-run a recorded bug from its record and the campaign folder alone.
+    """Verify a recorded bug from its record and the campaign folder alone.
 
-    Exit 0 when the verdict reproduces, 1 when it does not (with --all: when any record
-    does not), 2 on a usage error."""
+    Not only are the runs re-run: the bug state must be the pool state the record names,
+    the witness is recomputed from it by the recorded operation (and must lie on the
+    required side of the spec's `harder when` order), and the oracle's condition (counts,
+    p-value, per-seed optimum) is recomputed on seeds re-derived from the master seed.
+    Exit 0 when every check passes, 1 when one does not (with --all: any record; each
+    is named with the check it failed), 2 on a usage error or a policy file whose sha256
+    differs from the campaign's."""
     from pifuzz_dsl.reports.bug_replay import (
         ReplayUsageError,
         bugs_file,
+        check_policy_file,
         read_bug_records,
         replay_bug,
         select_record,
@@ -148,15 +155,17 @@ def replay(
                         "--index, --id or --render")
         _replay_every_record(bugs, trust_pickle)
         return
+    console = Console(highlight=False)
     try:
         path = bugs_file(bugs)
         line, record = select_record(read_bug_records(path), path, index, bug_id)
+        note = check_policy_file(path.parent, _meta(path.parent))
         opened = open_campaign(path.parent, trust_pickle=trust_pickle)
         result = replay_bug(opened, record, line, for_picture=render is not None)
     except (ReplayUsageError, LoadError) as err:
         raise _fail(str(err)) from None
-
-    console = Console(highlight=False)
+    if note:
+        console.print(f"[yellow]note:[/] {escape(note)}", soft_wrap=True)
     seed = record.get("seed")
     header = (
         f"bug {record.get('id', '?')} (line {line}): oracle {record['oracle']}, "
@@ -165,43 +174,90 @@ def replay(
     )
     console.print(escape(header), soft_wrap=True)
     for name, ok in result.result.checks:
-        console.print(("[green]✓[/] " if ok else "[red]✗[/] ") + escape(name), soft_wrap=True)
+        detail = result.result.details.get(name)
+        text = name + (f" ({detail})" if detail and not ok else "")
+        console.print(("[green]✓[/] " if ok else "[red]✗[/] ") + escape(text), soft_wrap=True)
+    for what in result.result.unverified:
+        console.print("[yellow]?[/] " + escape(what), soft_wrap=True)
     if render is not None:
         _render(opened, result, render, console)
-    if result.reproduced:
-        console.print("[bold green]reproduced[/]")
+    if result.status == "verified":
+        console.print("[bold green]verified: reproduced, and every check of the claim passed[/]")
         return
-    console.print("[bold red]NOT reproduced[/]")
+    if result.status == "unverifiable":
+        console.print("[bold yellow]reproduced, but not verifiable:[/] "
+                      + escape("; ".join(result.result.unverified)), soft_wrap=True)
+        return
+    console.print("[bold red]NOT reproduced:[/] " + escape(_failure(result)), soft_wrap=True)
     raise typer.Exit(EXIT_NOT_REPRODUCED)
 
 
+def _meta(root: Path) -> dict:
+    """campaign.json as read before anything is loaded (the policy hash is checked
+    against it first); a missing or unreadable one is left to the loader to report."""
+    import json
+
+    try:
+        data = json.loads((root / "campaign.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return {"policy": {"source": ""}}
+    return data if isinstance(data, dict) else {"policy": {"source": ""}}
+
+
+def _failure(result: BugReplay) -> str:
+    """The failed checks of a replay, each with why."""
+    details = result.result.details
+    return "; ".join(
+        name + (f" ({details[name]})" if name in details else "")
+        for name in result.result.failed_checks
+    )
+
+
 def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
-    """Replay each record in file order; a campaign's whole output checked in one go."""
+    """Verify each record in file order against one campaign evidence (the pool, the
+    operators' candidate streams and the runs records share are computed once)."""
     from pifuzz_dsl.reports.bug_replay import (
         ReplayUsageError,
         bugs_file,
+        campaign_evidence,
+        check_policy_file,
         read_bug_records,
         replay_bug,
+        tally,
     )
 
+    console = Console(highlight=False)
     try:
         path = bugs_file(bugs)
         records = read_bug_records(path)
+        note = check_policy_file(path.parent, _meta(path.parent))
         opened = open_campaign(path.parent, trust_pickle=trust_pickle)
+        evidence = campaign_evidence(opened)
     except (ReplayUsageError, LoadError) as err:
         raise _fail(str(err)) from None
-    console = Console(highlight=False)
-    failed: list[str] = []
-    for line, record in enumerate(records):
-        try:
-            result = replay_bug(opened, record, line)
-        except ReplayUsageError as err:
-            raise _fail(str(err)) from None
-        if not result.reproduced:
-            failed.append(f"{record.get('id', '?')} (line {line}, {record.get('oracle')})")
-    console.print(f"{len(records) - len(failed)} of {len(records)} bug records reproduced")
-    for name in failed:
-        console.print(f"[bold red]NOT reproduced[/] {escape(name)}", soft_wrap=True)
+    if note:
+        console.print(f"[yellow]note:[/] {escape(note)}", soft_wrap=True)
+    replays = [replay_bug(opened, record, line, evidence=evidence)
+               for line, record in enumerate(records)]
+    counts = tally(replays)
+    rows = [[name, str(t.records), str(t.verified), str(t.failed), str(t.unverifiable)]
+            for name, t in counts.items()]
+    console.print(_rich_table("Replay: records verified per oracle",
+                              ["oracle", "records", "verified", "failed", "not verifiable"],
+                              rows))
+    failed = [r for r in replays if r.status == "failed"]
+    unverifiable = [r for r in replays if r.status == "unverifiable"]
+    console.print(f"{len(records) - len(failed)} of {len(records)} bug records reproduced "
+                  f"({len(records) - len(failed) - len(unverifiable)} verified, "
+                  f"{len(failed)} failed, {len(unverifiable)} not verifiable)")
+    for rep in failed:
+        name = f"{rep.record.get('id', '?')} (line {rep.line}, {rep.record.get('oracle')})"
+        console.print(f"[bold red]NOT reproduced[/] {escape(name)}: {escape(_failure(rep))}",
+                      soft_wrap=True)
+    reasons = Counter(w for rep in unverifiable for w in rep.result.unverified)
+    for reason, n in sorted(reasons.items()):
+        console.print(f"[yellow]not verifiable[/] {n} records: {escape(reason)}",
+                      soft_wrap=True)
     if failed:
         raise typer.Exit(EXIT_NOT_REPRODUCED)
 

@@ -1,126 +1,679 @@
-"""Re-checking a bug from its record alone.
+"""Re-checking a bug record: that its claim is true, not only that its runs repeat.
 
-A bug record holds the state, the seed(s), the witness state and the verdict's counts.
-``verify_bug`` re-runs exactly the runs that the oracle's verdict rests on and says
-whether they come out the same. A seed-bug that does not reproduce means the
-environment is not deterministic under state + seed — the defect DESIGN.md §4 warns of.
+A record says "under seed r the policy fails on s, and t — obtained from s by this
+operation — is won". Re-running the two runs only shows determinism: a record whose
+witness was replaced by an empty road would still "reproduce". ``verify_bug`` therefore
+checks every link of the claim against what the record cannot forge on its own:
+
+* **provenance** — the bug state is the pool state the record names (``pool.jsonl``), its
+  seed is that state's seed, and that seed is the one the master seed derives;
+* **the witness** — recomputed, not read: the oracle's candidate stream of the pool state
+  is regenerated from the master seed (``generator(master, direction, pool_index)``,
+  exactly as ``StateEvaluation`` draws it) and its candidate ``candidate_index`` must have
+  the recorded operation, parameters, picks and state. The stream is a pure function of
+  the spec's operators, the pool state and the master seed, so the records need no rng
+  state of their own; a record without ``candidate_index`` cannot be recomputed and is
+  reported as *not verifiable* rather than verified;
+* **the order** — the witness lies on the required side of the spec's ``harder when``
+  order (``pifuzz_dsl.compiler.order``), evaluated on the two concrete views;
+* **the runs** — each run reproduces with the recorded actions and outcome;
+* **the oracle's condition** — recomputed from fresh rollouts on seeds re-derived from
+  the master seed: P_φ counts, MMBugSound's selection, discordant pairs and p-value,
+  PerfectBug's per-seed optimum, PerfectSeedBug's winning action sequence.
+
+Without a ``CampaignEvidence`` (a bare record) only the runs and counts are re-checked,
+and the claims that need the campaign are listed in ``ReplayResult.unverified``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import json
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
-from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch, Run
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch, Outcome, Run, State
+from pifuzz_dsl.engine.candidates import Candidate, CandidateStream, Operator
+from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE, bug_identity
 from pifuzz_dsl.engine.rollout import Rollouts, run_failed
+from pifuzz_dsl.engine.seeds import derive_seed, derive_seeds, generator
+
+Status = Literal["verified", "failed", "unverifiable"]
+
+SEED_BUG_ORACLES = ("failureseedbug", "ruleseedbug", "mmseedbugbasic", "mmseedbugext",
+                    "perfectseedbug")
+BUG_ORACLES = ("mmbug", "mmbugsound", "mmseedbug2bug", "perfectbug")
+WITNESS_ORACLES = ("ruleseedbug", "mmseedbugbasic", "mmseedbugext", "mmbug", "mmbugsound",
+                   "mmseedbug2bug")
+OLD_WITNESS = "witness not verifiable (old record)"
+
+
+# -- the record's shape (a boundary: records are files anyone can edit) -----------------
+class _Record(BaseModel):
+    model_config = ConfigDict(extra="allow", strict=True)
+
+
+class WitnessRecord(_Record):
+    role: Literal["unrelaxed", "relaxed-from"]
+    operation: str
+    direction: Literal["unrelax", "relax"]
+    params: dict[str, Any]
+    picked: dict[str, Any]
+    state: Any
+
+
+class BugRecord(_Record):
+    id: str = "?"
+    oracle: str
+    kind: str | None = None
+    pool_index: int | None = None
+    seed: int | None = None
+    state: Any
+    witness: WitnessRecord | None = None
+    outcomes: dict[str, Any] | None = None
+    evidence: dict[str, Any] = {}
+    identity: str | None = None
+
+
+class RunEvidence(_Record):
+    outcome: str
+    actions: list[Any]
+    steps: int | None = None
+
+
+class WitnessRunEvidence(RunEvidence):
+    witness_outcome: str
+    witness_actions: list[Any]
+    candidate_index: int | None = None
+
+
+class RuleEvidence(WitnessRunEvidence):
+    first_action: Any
+    witness_first_action: Any
+
+
+class PhiEvidence(_Record):
+    phi_seeds: list[int]
+    failures: int
+    witness_failures: int
+    p_phi: float
+    witness_p_phi: float
+    candidate_index: int | None = None
+
+
+class SeedAndPhiEvidence(WitnessRunEvidence, PhiEvidence):
+    pass
+
+
+class SoundEvidence(_Record):
+    alpha: float
+    p_value: float
+    b: int
+    c: int
+    n_discordant: int
+    n: int
+    selection_seeds: list[int]
+    selection_failures: int
+    selection_witness_failures: int
+    selection_block: list[int]
+    confirm_seeds: list[int]
+    confirm_seeds_derivation: dict[str, Any] | None = None
+    failures: int
+    witness_failures: int
+    p_phi: float
+    witness_p_phi: float
+    candidate_index: int | None = None
+
+
+class PerfectSeedEvidence(RunEvidence):
+    solvable: bool = True
+    winning_actions: list[Any] | None = None
+    """Recorded since the winning sequence is kept (adapters with ``BoundedSearch``)."""
+
+
+class PerfectEvidence(_Record):
+    phi_seeds: list[int]
+    failures: int
+    unsolvable_seeds: int
+    p_phi: float
+    p_star_per_seed: float
+    p_star_exact: float | None = None
+
+
+EVIDENCE: dict[str, type[_Record]] = {
+    "failureseedbug": RunEvidence,
+    "ruleseedbug": RuleEvidence,
+    "mmseedbugbasic": WitnessRunEvidence,
+    "mmseedbugext": WitnessRunEvidence,
+    "mmbug": PhiEvidence,
+    "mmbugsound": SoundEvidence,
+    "mmseedbug2bug": SeedAndPhiEvidence,
+    "perfectseedbug": PerfectSeedEvidence,
+    "perfectbug": PerfectEvidence,
+}
+
+
+# -- what the campaign folder adds ----------------------------------------------------------
+@dataclass
+class CampaignEvidence:
+    """What a record is checked against: the campaign's master seed, pool records,
+    compiled operators and settings. Built once per replay session; it memoises the
+    pool states, candidate streams and runs that several records share (the runs are
+    pure functions of state and seed, so a memo changes no verdict)."""
+
+    master_seed: int
+    pool: dict[int, dict[str, Any]]
+    relaxations: list[Operator]
+    unrelaxations: list[Operator]
+    helpers: dict[str, Callable[..., Any]]
+    oracle_budget: int
+    phi_seeds: int
+    confirm_seeds: int
+    alpha: float
+    dedup_tolerance: float = DEFAULT_TOLERANCE
+    harder: list[dict[str, Any]] | None = None
+    """The IR's ``harder`` entries (None: no IR, e.g. a hand-written test domain)."""
+    variables: dict[str, Any] | None = None
+    _states: dict[int, State] = field(default_factory=dict)
+    _streams: dict[tuple[str, int], CandidateStream] = field(default_factory=dict)
+    runs: dict[tuple[str, int], Run] = field(default_factory=dict)
+
+    def pool_state(self, adapter: EnvAdapter, index: int) -> State:
+        if index not in self._states:
+            self._states[index] = adapter.state_from_json(self.pool[index]["state"])
+        return self._states[index]
+
+    def stream(self, adapter: EnvAdapter, direction: str, index: int) -> CandidateStream:
+        """The candidate stream the oracles drew for pool state ``index`` (same key)."""
+        key = (direction, index)
+        if key not in self._streams:
+            ops = self.unrelaxations if direction == "unrelax" else self.relaxations
+            self._streams[key] = CandidateStream(
+                adapter, list(ops), self.helpers, self.pool_state(adapter, index),
+                generator(self.master_seed, direction, index), self.oracle_budget,
+            )
+        return self._streams[key]
 
 
 @dataclass
 class ReplayResult:
     reproduced: bool
+    """Every check passed (runs, counts and, with a campaign, the claim's provenance)."""
     checks: list[tuple[str, bool]] = field(default_factory=list)
     runs: dict[str, Run] = field(default_factory=dict)
     """The runs a picture shows: ``bug`` (failing) and ``witness`` (succeeding)."""
+    details: dict[str, str] = field(default_factory=dict)
+    """Why a failed check failed (by check name)."""
+    unverified: list[str] = field(default_factory=list)
+    """Parts of the claim this record does not hold enough to recompute."""
+
+    @property
+    def status(self) -> Status:
+        if not self.reproduced:
+            return "failed"
+        return "unverifiable" if self.unverified else "verified"
+
+    @property
+    def failed_checks(self) -> list[str]:
+        return [name for name, ok in self.checks if not ok]
+
+
+def canonical(data: Any) -> Any:
+    """``data`` as JSON would give it back (tuples become lists, numpy scalars plain)."""
+    return json.loads(json.dumps(data, sort_keys=True, default=_plain))
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"{type(x).__name__} is not JSON")
+
+
+def _key(state_json: Any) -> str:
+    return json.dumps(state_json, sort_keys=True, separators=(",", ":"), default=_plain)
+
+
+def _as_action(space: gym.Space, action: Any) -> Any:
+    if isinstance(space, gym.spaces.Discrete):
+        return int(action)
+    return np.asarray(action, dtype=getattr(space, "dtype", None))
+
+
+def play_actions(adapter: EnvAdapter, state: State, seed: int, actions: Sequence[Any]
+                 ) -> tuple[Outcome | None, int]:
+    """Run a fixed action sequence (no policy) from ``state`` under ``seed``: the outcome
+    and the number of steps taken (it stops where the episode ends)."""
+    adapter.set_state(state)
+    adapter.set_seed(seed)
+    for n, action in enumerate(actions[: adapter.max_steps], start=1):
+        result = adapter.step(_as_action(adapter.action_space, action))
+        if result.outcome is not None:
+            return result.outcome, n
+    return None, min(len(actions), adapter.max_steps)
 
 
 def verify_bug(
-    record: dict[str, Any], adapter: EnvAdapter, rollouts: Rollouts, truncation: str
+    record: dict[str, Any],
+    adapter: EnvAdapter,
+    rollouts: Rollouts,
+    truncation: str,
+    campaign: CampaignEvidence | None = None,
 ) -> ReplayResult:
-    oracle = record["oracle"]
-    state = adapter.state_from_json(record["state"])
-    witness = record.get("witness")
-    witness_state = adapter.state_from_json(witness["state"]) if witness else None
-    evidence = record.get("evidence", {})
-    result = ReplayResult(False)
-
-    def failed(run: Run) -> bool:
-        return run_failed(run, truncation)
-
-    def check(name: str, ok: bool) -> None:
-        result.checks.append((name, bool(ok)))
-
-    def failures(s: Any) -> int:
-        runs = rollouts.run_many([s] * len(evidence["phi_seeds"]), evidence["phi_seeds"])
-        return sum(failed(r) for r in runs)
-
-    seed = record.get("seed")
-    if seed is not None:
-        run = rollouts.run(state, seed)
-        result.runs["bug"] = run
-        check("the policy fails on the bug state under its seed", failed(run))
-        if witness_state is not None:
-            wrun = rollouts.run(witness_state, seed)
-            result.runs["witness"] = wrun
-            check("the policy succeeds on the witness under the same seed", not failed(wrun))
-    if oracle == "ruleseedbug" and witness_state is not None:
-        adapter.set_state(state)
-        a_s = rollouts.act(adapter.observe()[None])[0].tolist()
-        adapter.set_state(witness_state)
-        a_t = rollouts.act(adapter.observe()[None])[0].tolist()
-        check("the policy's first action differs on the witness", a_s != a_t)
-    if oracle in ("mmbug", "mmseedbug2bug"):
-        fails_s = failures(state)
-        fails_t = failures(witness_state)
-        check("P_φ(bug state) counts reproduce", fails_s == evidence["failures"])
-        check("P_φ(witness) counts reproduce", fails_t == evidence["witness_failures"])
-        check("the harder witness fails less often", fails_t < fails_s)
-        if oracle == "mmbug" and "bug" not in result.runs:
-            result.runs["bug"] = rollouts.run(state, evidence["phi_seeds"][0])
-            result.runs["witness"] = rollouts.run(witness_state, evidence["phi_seeds"][0])
-    if oracle == "mmbugsound" and witness_state is not None:
-        _verify_sound(evidence, state, witness_state, rollouts, failed, check, result)
-    if oracle in ("perfectseedbug", "perfectbug"):
-        if not isinstance(adapter, ExhaustiveSearch):
-            check("the adapter can search exhaustively", False)
-        elif oracle == "perfectseedbug":
-            check("some action sequence succeeds under the seed", adapter.solvable(state, seed))
-        else:
-            fails_s = failures(state)
-            unsolvable = sum(not adapter.solvable(state, r) for r in evidence["phi_seeds"])
-            check("P_φ(bug state) counts reproduce", fails_s == evidence["failures"])
-            check("the per-seed optimum reproduces", unsolvable == evidence["unsolvable_seeds"])
-            check("the policy fails more often than the optimum", fails_s > unsolvable)
-            result.runs["bug"] = rollouts.run(state, evidence["phi_seeds"][0])
+    """Check one record's claim; with ``campaign``, against the campaign folder too."""
+    verifier = _Verifier(record, adapter, rollouts, truncation, campaign)
+    verifier.run()
+    result = verifier.result
     result.reproduced = bool(result.checks) and all(ok for _, ok in result.checks)
     return result
 
 
-def _verify_sound(
-    evidence: dict[str, Any],
-    state: Any,
-    witness_state: Any,
-    rollouts: Rollouts,
-    failed: Callable[[Run], bool],
-    check: Callable[[str, bool], None],
-    result: ReplayResult,
-) -> None:
-    """MMBugSound: the selection counts, the confirmation pairs and the test's verdict.
+class _Stop(Exception):
+    """A check failed that later checks depend on (e.g. an unreadable state)."""
 
-    The seeds are the record's own; that they are the ones the derivation gives (and
-    disjoint) is checked too, so a record cannot pass with hand-picked seeds."""
-    from pifuzz_dsl.engine.oracles import confirmation_seeds, mcnemar_one_sided
 
-    sel, conf = evidence["selection_seeds"], evidence["confirm_seeds"]
-    deriv = evidence.get("confirm_seeds_derivation") or {}
-    if "master" in deriv and "key" in deriv:
-        again = confirmation_seeds(int(deriv["master"]), int(deriv["key"][1]), len(conf), sel)
-        check("the confirmation seeds are the derived ones", again == conf)
-    check("selection and confirmation seeds are disjoint", not set(sel) & set(conf))
-    sel_s = sum(failed(r) for r in rollouts.run_many([state] * len(sel), sel))
-    sel_t = sum(failed(r) for r in rollouts.run_many([witness_state] * len(sel), sel))
-    recorded = (evidence["selection_failures"], evidence["selection_witness_failures"])
-    check("selection counts reproduce", (sel_s, sel_t) == recorded)
-    runs_s = rollouts.run_many([state] * len(conf), conf)
-    runs_t = rollouts.run_many([witness_state] * len(conf), conf)
-    out_s = [failed(r) for r in runs_s]
-    out_t = [failed(r) for r in runs_t]
-    b = sum(fs and not ft for fs, ft in zip(out_s, out_t, strict=True))
-    c = sum(ft and not fs for fs, ft in zip(out_s, out_t, strict=True))
-    check("the discordant pairs reproduce", (b, c) == (evidence["b"], evidence["c"]))
-    p = mcnemar_one_sided(b, c)
-    check("the p-value reproduces", abs(p - evidence["p_value"]) <= 1e-12)
-    check("the test rejects at the record's alpha", p <= evidence["alpha"])
-    if conf:
-        result.runs["bug"] = runs_s[0]
-        result.runs["witness"] = runs_t[0]
+class _Verifier:
+    def __init__(self, record: dict[str, Any], adapter: EnvAdapter, rollouts: Rollouts,
+                 truncation: str, campaign: CampaignEvidence | None) -> None:
+        self.raw = record
+        self.adapter = adapter
+        self.rollouts = rollouts
+        self.truncation = truncation
+        self.campaign = campaign
+        self.result = ReplayResult(False)
+        self._memo: dict[tuple[str, int], Run] = campaign.runs if campaign else {}
+
+    # -- helpers ----------------------------------------------------------------------------
+    def check(self, name: str, ok: bool, detail: str = "") -> bool:
+        self.result.checks.append((name, bool(ok)))
+        if not ok and detail:
+            self.result.details[name] = detail
+        return bool(ok)
+
+    def require(self, name: str, ok: bool, detail: str = "") -> None:
+        if not self.check(name, ok, detail):
+            raise _Stop
+
+    def failed(self, run: Run) -> bool:
+        return run_failed(run, self.truncation)
+
+    def runs(self, state: State, key: str, seeds: Sequence[int]) -> list[Run]:
+        """Runs of ``state`` (canonical JSON ``key``) under ``seeds``, memoised."""
+        self.prefetch([(state, key)], seeds)
+        return [self._memo[(key, int(r))] for r in seeds]
+
+    def prefetch(self, states: Sequence[tuple[State, str]], seeds: Sequence[int]) -> None:
+        """Compute the missing runs of every (state, key) under ``seeds`` in one batch."""
+        missing: dict[tuple[str, int], State] = {}
+        for state, key in states:
+            for r in seeds:
+                if (key, int(r)) not in self._memo:
+                    missing[(key, int(r))] = state
+        if missing:
+            keys = list(missing)
+            computed = self.rollouts.run_many([missing[k] for k in keys], [k[1] for k in keys])
+            self._memo.update(zip(keys, computed, strict=True))
+
+    def failures(self, state: State, key: str, seeds: Sequence[int]) -> int:
+        return sum(self.failed(r) for r in self.runs(state, key, seeds))
+
+    def first_action(self, state: State) -> Any:
+        self.adapter.set_state(state)
+        return canonical(self.rollouts.act(self.adapter.observe()[None])[0].tolist())
+
+    # -- the flow ---------------------------------------------------------------------------
+    def run(self) -> None:
+        try:
+            self._run()
+        except _Stop:
+            pass
+
+    def _run(self) -> None:
+        try:
+            rec = BugRecord.model_validate(self.raw)
+        except ValidationError as err:
+            self.require("the record is well-formed", False, _first_error(err))
+        oracle = rec.oracle
+        self.require("the oracle is known", oracle in EVIDENCE, f"unknown oracle {oracle!r}")
+        try:
+            ev = EVIDENCE[oracle].model_validate(rec.evidence)
+        except ValidationError as err:
+            self.require(f"the record holds the evidence a {oracle} record needs", False,
+                         _first_error(err))
+        self._summary_fields(rec, ev)
+        try:
+            state = self.adapter.state_from_json(rec.state)
+            witness = (self.adapter.state_from_json(rec.witness.state)
+                       if rec.witness is not None else None)
+        except Exception as err:  # whatever the adapter's parser raises on a forged state
+            self.require("the record's states are states of this campaign's domain", False,
+                         f"{type(err).__name__}: {err}")
+        if oracle in WITNESS_ORACLES:
+            self.require("the record has a witness", rec.witness is not None)
+        self._provenance(rec, ev)
+        if oracle in SEED_BUG_ORACLES or oracle == "mmseedbug2bug":
+            self._seed_runs(rec, ev, state, witness)
+        if rec.witness is not None and oracle in WITNESS_ORACLES:
+            self._witness(rec, ev, state, witness)
+        if oracle == "ruleseedbug":
+            assert isinstance(ev, RuleEvidence) and witness is not None
+            a_s, a_t = self.first_action(state), self.first_action(witness)
+            self.check("the first actions reproduce",
+                       [a_s, a_t] == canonical([ev.first_action, ev.witness_first_action]),
+                       f"got {a_s} and {a_t}")
+            self.check("the policy's first action differs on the witness", a_s != a_t)
+        if oracle in ("mmbug", "mmseedbug2bug"):
+            assert isinstance(ev, PhiEvidence) and witness is not None
+            self._phi(rec, ev, state, witness)
+        if oracle == "mmbugsound":
+            assert isinstance(ev, SoundEvidence) and witness is not None
+            self._sound(rec, ev, state, witness)
+        if oracle == "perfectseedbug":
+            assert isinstance(ev, PerfectSeedEvidence)
+            self._perfect_seed(rec, ev, state)
+        if oracle == "perfectbug":
+            assert isinstance(ev, PerfectEvidence)
+            self._perfect(rec, ev, state)
+
+    # -- parts of the claim -----------------------------------------------------------------
+    def _summary_fields(self, rec: BugRecord, ev: _Record) -> None:
+        """``kind`` and ``outcomes`` are what reports read: they must say what the
+        evidence says (a forged p-value in ``outcomes`` would mislead a table)."""
+        kind = "seed-bug" if rec.oracle in SEED_BUG_ORACLES else "bug"
+        data = ev.model_dump()
+        if kind == "seed-bug":
+            outcomes = {"bug": data.get("outcome")}
+            if "witness_outcome" in data:
+                outcomes["witness"] = data["witness_outcome"]
+        else:
+            outcomes = {k: data[k] for k in ("p_phi", "witness_p_phi", "p_value",
+                                             "p_star_per_seed", "p_star_exact")
+                        if data.get(k) is not None}
+        ok = rec.kind == kind and (rec.outcomes is None or canonical(rec.outcomes) ==
+                                   canonical(outcomes))
+        self.check("the record's kind and outcomes agree with its evidence", ok,
+                   f"kind {rec.kind!r}, outcomes {rec.outcomes}; the evidence gives "
+                   f"{kind!r}, {outcomes}")
+
+    def _provenance(self, rec: BugRecord, ev: _Record) -> None:
+        c = self.campaign
+        if c is None:
+            self.result.unverified.append("provenance not checked (no campaign folder)")
+            return
+        index = rec.pool_index
+        self.require("the record names a pool state of pool.jsonl",
+                     index is not None and index in c.pool,
+                     f"pool_index {index!r}; pool.jsonl holds {len(c.pool)} states")
+        assert index is not None
+        pool = c.pool[index]
+        pool_json = canonical(pool.get("state"))
+        # MMSeedBugExt reports the relaxed state; its witness is the pool state itself.
+        shown = rec.witness.state if rec.oracle == "mmseedbugext" and rec.witness else rec.state
+        what = "witness" if rec.oracle == "mmseedbugext" else "bug state"
+        self.check(f"the {what} is pool state {index}", canonical(shown) == pool_json)
+        derived = derive_seed(c.master_seed, "pool-seed", index)
+        self.check(f"pool state {index}'s seed derives from the master seed",
+                   pool.get("seed") == derived,
+                   f"pool.jsonl says {pool.get('seed')}, the master seed gives {derived}")
+        if rec.oracle in SEED_BUG_ORACLES or rec.oracle == "mmseedbug2bug":
+            self.check("the record's seed is the pool state's seed", rec.seed == derived,
+                       f"the record says {rec.seed}, pool state {index} has {derived}")
+        if rec.identity is not None:
+            again = bug_identity(rec.oracle, rec.seed, rec.state, c.dedup_tolerance)
+            self.check("the bug's identity is its (oracle, seed, state) hash",
+                       rec.identity == again, f"recorded {rec.identity}, computed {again}")
+
+    def _seed_runs(self, rec: BugRecord, ev: _Record, state: State,
+                   witness: State | None) -> None:
+        assert isinstance(ev, RunEvidence)
+        seed = rec.seed
+        self.require("the record has a seed", seed is not None)
+        assert seed is not None
+        run = self.runs(state, _key(rec.state), [seed])[0]
+        self.result.runs["bug"] = run
+        self.check("the policy fails on the bug state under its seed", self.failed(run))
+        same = (canonical(run.actions) == canonical(ev.actions)
+                and run.outcome.value == ev.outcome
+                and (ev.steps is None or ev.steps == run.steps))
+        self.check("the failing run reproduces with the recorded actions", same,
+                   f"the run took {run.steps} steps ending {run.outcome.value}: {run.actions}")
+        if witness is not None and isinstance(ev, WitnessRunEvidence):
+            assert rec.witness is not None
+            wrun = self.runs(witness, _key(rec.witness.state), [seed])[0]
+            self.result.runs["witness"] = wrun
+            self.check("the policy succeeds on the witness under the same seed",
+                       not self.failed(wrun))
+            same = (canonical(wrun.actions) == canonical(ev.witness_actions)
+                    and wrun.outcome.value == ev.witness_outcome)
+            self.check("the witness run reproduces with the recorded actions", same,
+                       f"the run ended {wrun.outcome.value} after {wrun.steps} steps: "
+                       f"{wrun.actions}")
+
+    def _witness(self, rec: BugRecord, ev: _Record, state: State, witness: State | None
+                 ) -> None:
+        """Recompute the witness (or, for MMSeedBugExt, the relaxed bug state) from the
+        pool state: candidate ``candidate_index`` of the stream the oracle drew."""
+        w = rec.witness
+        assert w is not None and witness is not None
+        ext = rec.oracle == "mmseedbugext"
+        role, direction = ("relaxed-from", "relax") if ext else ("unrelaxed", "unrelax")
+        self.require("the witness has its oracle's role", (w.role, w.direction) ==
+                     (role, direction), f"role {w.role!r}, direction {w.direction!r}")
+        k = getattr(ev, "candidate_index", None)
+        c = self.campaign
+        if k is None:
+            self.result.unverified.append(OLD_WITNESS)
+        elif c is not None:
+            assert rec.pool_index is not None
+            stream = c.stream(self.adapter, direction, rec.pool_index)
+            name = ("the bug state is recomputed from the pool state by the recorded operation"
+                    if ext else
+                    "the witness is recomputed from the pool state by the recorded operation")
+            self.require(f"the candidate index is within the oracle budget ({c.oracle_budget})",
+                         0 <= k < len(stream), f"candidate_index {k}")
+            cand = stream.get(k)
+            if not isinstance(cand, Candidate):
+                self.require(name, False, f"candidate {k} of the {direction} stream was "
+                             f"rejected ({cand.kind}: {cand.reason})")
+            assert isinstance(cand, Candidate)
+            made = canonical(self.adapter.state_to_json(cand.state))
+            claimed = canonical(rec.state if ext else w.state)
+            problems = [
+                f"operation {cand.operation!r}, recorded {w.operation!r}"
+                if cand.operation != w.operation else "",
+                f"params {canonical(cand.params)}, recorded {canonical(w.params)}"
+                if canonical(cand.params) != canonical(w.params) else "",
+                f"picked {canonical(cand.picked)}, recorded {canonical(w.picked)}"
+                if canonical(cand.picked) != canonical(w.picked) else "",
+                "the resulting state differs from the recorded one" if made != claimed else "",
+            ]
+            self.require(name, not any(problems),
+                         f"candidate {k} of the {direction} stream: "
+                         + "; ".join(p for p in problems if p))
+        else:
+            self.result.unverified.append("witness not recomputed (no campaign folder)")
+        self._order(rec, state, witness, direction)
+
+    def _order(self, rec: BugRecord, state: State, witness: State, direction: str) -> None:
+        c = self.campaign
+        if c is None or not c.harder:
+            return
+        try:
+            from pifuzz_dsl.compiler.order import OrderError, compare_views, direction_holds
+        except ImportError:  # an older compiler: the proof of the operations stands alone
+            return
+        # before = the state the operation was applied to, after = its result
+        before, after = (witness, state) if direction == "relax" else (state, witness)
+        wanted = "easier" if direction == "relax" else "harder"
+        name = (f"the {'bug state' if direction == 'relax' else 'witness'} is {wanted} than "
+                f"the {'pool state' if direction == 'relax' else 'bug state'} by `harder when`")
+        try:
+            relation = compare_views(self.adapter.to_view(before), self.adapter.to_view(after),
+                                     c.harder, c.variables)
+        except OrderError as err:
+            self.check(name, False, str(err))
+            return
+        self.check(name, direction_holds(direction, relation), f"it is {relation}")
+
+    def _phi(self, rec: BugRecord, ev: PhiEvidence, state: State, witness: State) -> None:
+        assert rec.witness is not None
+        n = len(ev.phi_seeds)
+        self._derived_phi_seeds(rec, ev.phi_seeds)
+        fails_s = self.failures(state, _key(rec.state), ev.phi_seeds)
+        fails_t = self.failures(witness, _key(rec.witness.state), ev.phi_seeds)
+        self.check("P_φ(bug state) counts reproduce", fails_s == ev.failures,
+                   f"{fails_s} failures, recorded {ev.failures}")
+        self.check("P_φ(witness) counts reproduce", fails_t == ev.witness_failures,
+                   f"{fails_t} failures, recorded {ev.witness_failures}")
+        self.check("the harder witness fails less often", fails_t < fails_s)
+        self.check("the recorded estimates are the counts over the seeds",
+                   n > 0 and ev.p_phi == ev.failures / n
+                   and ev.witness_p_phi == ev.witness_failures / n)
+        if rec.oracle == "mmbug":
+            self.result.runs["bug"] = self.runs(state, _key(rec.state), ev.phi_seeds[:1])[0]
+            self.result.runs["witness"] = self.runs(
+                witness, _key(rec.witness.state), ev.phi_seeds[:1])[0]
+
+    def _derived_phi_seeds(self, rec: BugRecord, seeds: list[int]) -> None:
+        c = self.campaign
+        if c is None or rec.pool_index is None:
+            return
+        again = derive_seeds(c.master_seed, c.phi_seeds, "phi", rec.pool_index)
+        self.check("the φ seeds are the pool state's, derived from the master seed",
+                   seeds == again, f"{len(seeds)} recorded seeds differ from the "
+                   f"{c.phi_seeds} derived ones")
+
+    def _sound(self, rec: BugRecord, ev: SoundEvidence, state: State, witness: State) -> None:
+        """MMBugSound: the seeds are the derived ones, the witness is the one the
+        selection seeds choose, and the confirmation counts, p-value and verdict
+        recompute. Without a campaign the record's own derivation is used."""
+        from pifuzz_dsl.engine.oracles import SELECTION_BLOCK, confirmation_seeds, mcnemar_one_sided
+
+        assert rec.witness is not None
+        sel, conf = ev.selection_seeds, ev.confirm_seeds
+        c = self.campaign
+        if c is not None and rec.pool_index is not None:
+            self._derived_phi_seeds(rec, sel)
+            again = confirmation_seeds(c.master_seed, rec.pool_index, c.confirm_seeds, sel)
+            self.check("the confirmation seeds are the derived ones", again == conf,
+                       f"{len(conf)} recorded, {c.confirm_seeds} derived; they differ")
+            self.check("the test's level is the campaign's alpha", ev.alpha == c.alpha,
+                       f"recorded {ev.alpha}, the campaign ran at {c.alpha}")
+        else:
+            deriv = ev.confirm_seeds_derivation or {}
+            if "master" in deriv and "key" in deriv:
+                again = confirmation_seeds(int(deriv["master"]), int(deriv["key"][1]),
+                                           len(conf), sel)
+                self.check("the confirmation seeds are the derived ones", again == conf)
+        self.check("selection and confirmation seeds are disjoint", not set(sel) & set(conf))
+        key_s, key_t = _key(rec.state), _key(rec.witness.state)
+        sel_s = self.failures(state, key_s, sel)
+        sel_t = self.failures(witness, key_t, sel)
+        self.check("selection counts reproduce",
+                   (sel_s, sel_t) == (ev.selection_failures, ev.selection_witness_failures),
+                   f"{sel_s} and {sel_t} failures, recorded {ev.selection_failures} and "
+                   f"{ev.selection_witness_failures}")
+        k = ev.candidate_index
+        if c is not None and k is not None and rec.pool_index is not None:
+            self._selection(rec.pool_index, k, sel, sel_s, ev.selection_block, SELECTION_BLOCK)
+        runs_s = self.runs(state, key_s, conf)
+        runs_t = self.runs(witness, key_t, conf)
+        out_s = [self.failed(r) for r in runs_s]
+        out_t = [self.failed(r) for r in runs_t]
+        b = sum(fs and not ft for fs, ft in zip(out_s, out_t, strict=True))
+        cc = sum(ft and not fs for fs, ft in zip(out_s, out_t, strict=True))
+        self.check("the discordant pairs reproduce", (b, cc) == (ev.b, ev.c),
+                   f"b={b}, c={cc}; recorded b={ev.b}, c={ev.c}")
+        n = len(conf)
+        self.check("the confirmation counts reproduce",
+                   (sum(out_s), sum(out_t), b + cc, n) ==
+                   (ev.failures, ev.witness_failures, ev.n_discordant, ev.n)
+                   and n > 0 and ev.p_phi == ev.failures / n
+                   and ev.witness_p_phi == ev.witness_failures / n)
+        p = mcnemar_one_sided(b, cc)
+        self.check("the p-value reproduces", abs(p - ev.p_value) <= 1e-12,
+                   f"p = {p:.6g}, recorded {ev.p_value:.6g}")
+        self.check("the test rejects at the record's alpha", p <= ev.alpha)
+        if conf:
+            self.result.runs["bug"] = runs_s[0]
+            self.result.runs["witness"] = runs_t[0]
+
+    def _selection(self, index: int, k: int, sel: list[int], fails_s: int,
+                   block: list[int], size: int) -> None:
+        """The stated level needs the witness chosen on the selection seeds alone: the
+        first block of ``size`` candidates holding one that fails less often than the
+        state, and in it the fewest failures (ties: the first)."""
+        c = self.campaign
+        assert c is not None
+        stream = c.stream(self.adapter, "unrelax", index)
+        name = "the witness is the one the selection seeds choose"
+        for start in range(0, len(stream), size):
+            block_items = [(j, cand.state, _key(self.adapter.state_to_json(cand.state)))
+                           for j, cand in stream.chunk(start, size)
+                           if isinstance(cand, Candidate)]
+            self.prefetch([(s, key) for _, s, key in block_items], sel)
+            hits = []
+            for j, cand_state, key in block_items:
+                fails = self.failures(cand_state, key, sel)
+                if fails < fails_s:
+                    hits.append((fails, j))
+            if hits:
+                chosen = min(hits)[1]
+                scanned = min(start + size, len(stream))
+                self.check(name, chosen == k and list(block) == [start, scanned],
+                           f"the selection chooses candidate {chosen} in block "
+                           f"[{start}, {scanned}]; recorded {k} in {block}")
+                return
+        self.check(name, False, "no candidate fails less often on the selection seeds")
+
+    def _perfect_seed(self, rec: BugRecord, ev: PerfectSeedEvidence, state: State) -> None:
+        seed = rec.seed
+        assert seed is not None
+        if ev.winning_actions is not None:
+            outcome, steps = play_actions(self.adapter, state, seed, ev.winning_actions)
+            self.check("the recorded winning actions succeed from the bug state under its seed",
+                       outcome is Outcome.SUCCESS and steps == len(ev.winning_actions),
+                       f"they end {outcome.value if outcome else 'unfinished'} after {steps} "
+                       f"of {len(ev.winning_actions)} steps")
+            return
+        if not isinstance(self.adapter, ExhaustiveSearch):
+            self.check("the adapter can search exhaustively", False)
+            return
+        self.check("some action sequence succeeds under the seed",
+                   self.adapter.solvable(state, seed))
+
+    def _perfect(self, rec: BugRecord, ev: PerfectEvidence, state: State) -> None:
+        if not isinstance(self.adapter, ExhaustiveSearch):
+            self.check("the adapter can search exhaustively", False)
+            return
+        self._derived_phi_seeds(rec, ev.phi_seeds)
+        n = len(ev.phi_seeds)
+        fails_s = self.failures(state, _key(rec.state), ev.phi_seeds)
+        unsolvable = sum(not self.adapter.solvable(state, r) for r in ev.phi_seeds)
+        self.check("P_φ(bug state) counts reproduce", fails_s == ev.failures,
+                   f"{fails_s} failures, recorded {ev.failures}")
+        self.check("the per-seed optimum reproduces", unsolvable == ev.unsolvable_seeds,
+                   f"{unsolvable} unsolvable seeds, recorded {ev.unsolvable_seeds}")
+        self.check("the policy fails more often than the optimum", fails_s > unsolvable)
+        self.check("the recorded estimates are the counts over the seeds",
+                   n > 0 and ev.p_phi == ev.failures / n
+                   and ev.p_star_per_seed == ev.unsolvable_seeds / n)
+        if ev.p_star_exact is not None:
+            exact = float(self.adapter.min_failure_probability(state))
+            self.check("the exact P*_φ reproduces",
+                       math.isclose(exact, ev.p_star_exact, rel_tol=1e-9, abs_tol=1e-12),
+                       f"P*_φ = {exact:.6g}, recorded {ev.p_star_exact:.6g}")
+        if ev.phi_seeds:
+            self.result.runs["bug"] = self.runs(state, _key(rec.state), ev.phi_seeds[:1])[0]
+
+
+def _first_error(err: ValidationError) -> str:
+    first = err.errors()[0]
+    where = ".".join(str(p) for p in first["loc"]) or "record"
+    return f"{where}: {first['msg']}"

@@ -1,23 +1,32 @@
-"""Replaying one bug record of a campaign: pick it, re-check it, say which runs to draw.
+"""Replaying bug records of a campaign: pick one, verify its claim, say which runs to draw.
 
-``pifuzz replay`` is a thin layer over this module. The re-check itself is the engine's
-``verify_bug``; what this module adds is choosing the record (by line or by id, with a
-usage error that says what exists), running it under the campaign's own settings (the
-horizon and how a truncation counts, from the campaign's IR copy) and naming the state
-and seed of each run ``verify_bug`` returned, so the picture can re-enact them.
+``pifuzz replay`` is a thin layer over this module. The verification itself is the
+engine's ``verify_bug``; what this module adds is choosing the record (by line or by id,
+with a usage error that says what exists), checking that the policy file is the one the
+campaign recorded *before* it is loaded, building the campaign's evidence (master seed,
+pool records, operators, settings) that every record is checked against, and naming the
+state and seed of each run ``verify_bug`` returned, so the picture can re-enact them.
+
+It only reads the campaign folder: a replay beside a running campaign takes no lock and
+changes nothing (a torn last line of a file being appended is skipped like any other).
 """
 
 from __future__ import annotations
 
+import hashlib
+import importlib.machinery
+import re
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pifuzz_dsl.engine.adapter import Run
+from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE
 from pifuzz_dsl.engine.loading import OpenedCampaign
-from pifuzz_dsl.engine.replay import ReplayResult, verify_bug
+from pifuzz_dsl.engine.replay import CampaignEvidence, ReplayResult, Status, verify_bug
 from pifuzz_dsl.engine.rollout import Rollouts, run_failed
-from pifuzz_dsl.engine.store import BUGS_FILE, StoreError, read_jsonl
+from pifuzz_dsl.engine.store import BUGS_FILE, CAMPAIGN_FILE, POOL_FILE, StoreError, read_jsonl
 from pifuzz_dsl.reports.replay_render import RunToRender
 
 
@@ -35,6 +44,10 @@ class BugReplay:
     @property
     def reproduced(self) -> bool:
         return self.result.reproduced
+
+    @property
+    def status(self) -> Status:
+        return self.result.status
 
 
 def bugs_file(path: str | Path) -> Path:
@@ -137,12 +150,70 @@ def _rows(
     return rows
 
 
+def campaign_evidence(opened: OpenedCampaign) -> CampaignEvidence:
+    """What every record of ``opened`` is checked against: the master seed, the pool
+    records (``pool.jsonl``), the compiled operators and the settings the oracles ran
+    with. Raises ``ReplayUsageError`` when the folder cannot give them."""
+    meta = opened.meta if isinstance(opened.meta, dict) else {}
+    compiled, adapter = opened.compiled, opened.adapter
+    settings = compiled.settings
+    options = meta.get("options") if isinstance(meta.get("options"), dict) else {}
+    master = meta.get("master_seed")
+    if isinstance(master, bool) or not isinstance(master, int) or master < 0:
+        raise ReplayUsageError(f"{opened.root / CAMPAIGN_FILE}: master_seed {master!r} is "
+                               "not a non-negative integer")
+    recorded_ir = (meta.get("spec") or {}).get("ir_hash") if isinstance(meta.get("spec"),
+                                                                         dict) else None
+    actual_ir = getattr(compiled, "ir_hash", None)
+    if recorded_ir is not None and actual_ir is not None and recorded_ir != actual_ir:
+        raise ReplayUsageError(
+            f"{opened.root}: the IR copy's hash {actual_ir} differs from campaign.json's "
+            f"spec.ir_hash {recorded_ir}; the folder was edited"
+        )
+    try:
+        pool_records = read_jsonl(opened.root / POOL_FILE)
+    except StoreError as err:
+        raise ReplayUsageError(str(err)) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ReplayUsageError(f"{opened.root / POOL_FILE}: unreadable ({err})") from None
+    pool: dict[int, dict[str, Any]] = {}
+    for position, record in enumerate(pool_records):
+        index = record.get("index", position) if isinstance(record, dict) else position
+        if isinstance(index, int) and not isinstance(index, bool):
+            pool.setdefault(index, record)
+    alpha = options.get("alpha")
+    if alpha is None:
+        alpha = getattr(settings, "alpha", 0.05)
+    ir = getattr(compiled, "ir", None)
+    return CampaignEvidence(
+        master_seed=master,
+        pool=pool,
+        relaxations=list(compiled.relaxations),
+        unrelaxations=list(compiled.unrelaxations),
+        helpers=adapter.helpers(),
+        oracle_budget=int(settings.oracle_budget),
+        phi_seeds=int(settings.phi_seeds),
+        confirm_seeds=int(getattr(settings, "confirm_seeds", 100)),
+        alpha=float(alpha),
+        dedup_tolerance=float(options.get("dedup_tolerance") or DEFAULT_TOLERANCE),
+        harder=ir.get("harder") if isinstance(ir, dict) else None,
+        variables=ir.get("variables") if isinstance(ir, dict) else None,
+    )
+
+
 def replay_bug(
-    opened: OpenedCampaign, record: dict[str, Any], line: int = 0, *, for_picture: bool = False
+    opened: OpenedCampaign,
+    record: dict[str, Any],
+    line: int = 0,
+    *,
+    for_picture: bool = False,
+    evidence: CampaignEvidence | None = None,
 ) -> BugReplay:
-    """Re-run the bug under the campaign's settings (``for_picture``: also look for the
-    runs that show it best, which costs extra rollouts); raises ``ReplayUsageError`` when the
-    record is malformed for this campaign's adapter (not a verdict: it cannot be run)."""
+    """Verify the record under the campaign's settings (``for_picture``: also look for
+    the runs that show it best, which costs extra rollouts). ``evidence`` is the
+    campaign's (``campaign_evidence``), built here when not given; pass one built once
+    to replay many records. A forged or malformed record is a failed check, not an error;
+    ``ReplayUsageError`` is raised only when the campaign itself cannot be used."""
     settings = opened.compiled.settings
     adapter = opened.adapter
     if getattr(settings, "max_steps", None):
@@ -150,17 +221,105 @@ def replay_bug(
     options = opened.meta.get("options") if isinstance(opened.meta, dict) else None
     batched = bool((options or {}).get("batched", True))
     rollouts = Rollouts(adapter, opened.policy.act, batched=batched)
+    if evidence is None:
+        evidence = campaign_evidence(opened)
+    result = verify_bug(record, adapter, rollouts, settings.truncation, evidence)
+    rows: list[RunToRender] = []
     try:
-        result = verify_bug(record, adapter, rollouts, settings.truncation)
         contrast = (
             _contrasting_seed(record, opened, rollouts, settings.truncation)
-            if for_picture
+            if for_picture and result.reproduced
             else None
         )
         rows = _rows(record, opened, result, contrast)
-    except (KeyError, TypeError, ValueError, IndexError) as err:
-        raise ReplayUsageError(
-            f"record {line} ({record.get('id', '?')}) cannot be replayed on this campaign's "
-            f"adapter: {type(err).__name__}: {err}"
-        ) from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError):
+        rows = []  # nothing to draw from a record that does not parse
     return BugReplay(line, record, result, rows)
+
+
+@dataclass
+class OracleTally:
+    verified: int = 0
+    failed: int = 0
+    unverifiable: int = 0
+
+    @property
+    def records(self) -> int:
+        return self.verified + self.failed + self.unverifiable
+
+
+def tally(replays: list[BugReplay]) -> dict[str, OracleTally]:
+    """Verified / failed / not verifiable per oracle, in the order oracles first appear."""
+    out: dict[str, OracleTally] = {}
+    for rep in replays:
+        name = str(rep.record.get("oracle", "?"))
+        counts = out.setdefault(name, OracleTally())
+        setattr(counts, rep.status, getattr(counts, rep.status) + 1)
+    return out
+
+
+# -- the policy's hash, before it is loaded ---------------------------------------------------
+_FILE_FORM = re.compile(r"^(?P<file>.+\.py):[A-Za-z_][\w.]*$")
+_MODULE_FORM = re.compile(r"^(?P<module>[A-Za-z_]\w*(\.[A-Za-z_]\w*)*):[A-Za-z_][\w.]*$")
+
+
+def policy_file(source: str, resolved: str | None = None) -> Path | None:
+    """The file whose sha256 the policy loader records for ``source``, found without
+    importing anything: the file itself, the ``.py`` of a ``path.py:attr`` source, or the
+    module file of ``pkg.module:attr`` (located on ``sys.path`` by the import system's
+    finder, which reads directories and runs no package's ``__init__``)."""
+    for candidate in (source, resolved):
+        if not candidate:
+            continue
+        path = Path(candidate)
+        if path.is_file():
+            return path
+        m = _FILE_FORM.match(candidate)
+        if m and Path(m.group("file")).is_file():
+            return Path(m.group("file"))
+    m = _MODULE_FORM.match(source)
+    if not m:
+        return None
+    search: list[str] | None = None
+    spec = None
+    for part in m.group("module").split("."):
+        spec = importlib.machinery.PathFinder.find_spec(part, search)
+        if spec is None:
+            return None
+        search = list(spec.submodule_search_locations or [])
+    if spec is None or not spec.origin or not Path(spec.origin).is_file():
+        return None
+    return Path(spec.origin)
+
+
+def check_policy_file(root: Path, meta: dict[str, Any]) -> str | None:
+    """Refuse (``ReplayUsageError``) a policy file whose sha256 differs from the one
+    ``campaign.json`` recorded, before anything loads it: a replay with another policy
+    would check nothing about the recorded bugs. Returns a note when there is nothing to
+    compare (an old record without a hash, or a file the loader will not find)."""
+    policy = meta.get("policy") if isinstance(meta, dict) else None
+    if not isinstance(policy, dict) or not isinstance(policy.get("source"), str):
+        raise ReplayUsageError(f"{root / CAMPAIGN_FILE}: names no policy (policy.source)")
+    recorded = policy.get("sha256")
+    resolved = policy.get("resolved") if isinstance(policy.get("resolved"), str) else None
+    path = policy_file(policy["source"], resolved)
+    if path is None:
+        return None  # the loader reports the missing file
+    if not isinstance(recorded, str):
+        return f"{root / CAMPAIGN_FILE} records no sha256 for the policy; it is not compared"
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    actual = digest.hexdigest()
+    if actual != recorded:
+        raise ReplayUsageError(
+            f"policy {path}: sha256 {actual} differs from the campaign's {recorded} "
+            f"({root / CAMPAIGN_FILE}, policy.sha256); replay needs the policy the campaign "
+            "ran with, so it was not loaded"
+        )
+    return None
+
+
+def status_counts(replays: list[BugReplay]) -> Counter[str]:
+    return Counter(rep.status for rep in replays)

@@ -89,7 +89,11 @@ def test_replay_of_a_recorded_bug_exits_0(campaign, toy_opener):
     assert result.exit_code == 0, result.output
     assert "✓ the policy fails on the bug state under its seed" in result.output
     assert "✓ the policy succeeds on the witness under the same seed" in result.output
-    assert result.output.rstrip().endswith("reproduced")
+    assert "✓ the witness is recomputed from the pool state by the recorded operation" in (
+        result.output)
+    assert "✓ the witness is harder than the bug state by `harder when`" in result.output
+    assert result.output.rstrip().endswith("verified: reproduced, and every check of the "
+                                           "claim passed")
 
 
 def test_replay_by_id_of_a_folder(campaign, toy_opener):

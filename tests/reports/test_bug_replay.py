@@ -48,6 +48,7 @@ def test_a_tampered_seed_does_not_reproduce(toy_dir):
     tampered["state"]["obstacles"] = []  # nothing left to crash into
     result = replay_bug(opened, tampered)
     assert not result.reproduced
+    assert (f"the bug state is pool state {record['pool_index']}", False) in result.result.checks
     assert ("the policy fails on the bug state under its seed", False) in result.result.checks
 
 
