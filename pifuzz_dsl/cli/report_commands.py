@@ -140,6 +140,8 @@ def replay(
     Exit 0 when every check passes, 1 when one does not (with --all: any record; each
     is named with the check it failed), 2 on a usage error or a policy file whose sha256
     differs from the campaign's."""
+    import torch
+
     from pifuzz_dsl.reports.bug_replay import (
         ReplayUsageError,
         bugs_file,
@@ -149,6 +151,7 @@ def replay(
         select_record,
     )
 
+    torch.set_num_threads(1)  # as `pifuzz fuzz` does: threads only fight on small batches
     if replay_all:
         if index is not None or bug_id is not None or render is not None:
             raise _fail("--all replays every record; it cannot be combined with "

@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import importlib.machinery
 import re
-from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -249,13 +248,17 @@ class OracleTally:
 
 
 def tally(replays: list[BugReplay]) -> dict[str, OracleTally]:
-    """Verified / failed / not verifiable per oracle, in the order oracles first appear."""
+    """Verified / failed / not verifiable per oracle (the oracles' canonical order, then
+    any unknown name a record gives)."""
+    from pifuzz_dsl.engine.oracles import ORACLE_NAMES
+
     out: dict[str, OracleTally] = {}
     for rep in replays:
         name = str(rep.record.get("oracle", "?"))
         counts = out.setdefault(name, OracleTally())
         setattr(counts, rep.status, getattr(counts, rep.status) + 1)
-    return out
+    rank = {name: n for n, name in enumerate(ORACLE_NAMES)}
+    return dict(sorted(out.items(), key=lambda kv: (rank.get(kv[0], len(rank)), kv[0])))
 
 
 # -- the policy's hash, before it is loaded ---------------------------------------------------
@@ -320,6 +323,3 @@ def check_policy_file(root: Path, meta: dict[str, Any]) -> str | None:
         )
     return None
 
-
-def status_counts(replays: list[BugReplay]) -> Counter[str]:
-    return Counter(rep.status for rep in replays)
