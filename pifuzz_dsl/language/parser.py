@@ -1,31 +1,43 @@
 """Parse .relax source text into the typed AST, or into diagnostics.
 
-lark's LALR parser with the contextual lexer and ``propagate_positions``; one Transformer
-method per grammar rule builds the pydantic node. Nothing here raises on user input:
+lark's LALR parser with the contextual lexer and ``propagate_positions`` gives the parse
+tree; ``_ToAst`` turns it into pydantic nodes, one method per grammar rule, walking the
+tree without recursion and enforcing the limits of ``limits`` (nesting depth, string
+length, number of operations) as located diagnostics. Nothing here raises on user input:
 ``parse_source`` returns ``(spec | None, diagnostics)``. Syntax errors are mapped to
-friendly messages with ``UnexpectedInput.match_examples``; an exception raised inside a
-Transformer method arrives wrapped in ``VisitError`` and is unwrapped so the user sees
-the original message at its position.
+friendly messages with ``UnexpectedInput.match_examples``. Every line break is normalised
+to ``\n`` before lark sees the text (``lines``), so lark's positions, the caret frames and
+the formatter agree on what a line is.
 """
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path as FsPath
 from typing import Any
 
-from lark import Lark, Token, Transformer, v_args
+from lark import Lark, Token, Tree
 from lark.exceptions import (
     UnexpectedCharacters,
     UnexpectedEOF,
     UnexpectedInput,
     UnexpectedToken,
-    VisitError,
 )
 
+from pifuzz_dsl.inputs import read_input_file
 from pifuzz_dsl.language import ast
 from pifuzz_dsl.language.diagnostics import DiagnosticBag
+from pifuzz_dsl.language.limits import (
+    BALANCE_AFTER,
+    MAX_DEPTH,
+    MAX_OPERATIONS,
+    MAX_SOURCE_BYTES,
+    MAX_STRING_CHARS,
+)
+from pifuzz_dsl.language.lines import line_col, normalize_newlines
 
 
 def grammar_text() -> str:
@@ -52,14 +64,24 @@ def _lark() -> Lark:
 
 
 class SpecSyntaxError(Exception):
-    """Raised inside the transformer for a construct the grammar admits but the AST cannot
-    represent (e.g. an integer literal too large); carries the offending token."""
+    """Raised while building the AST for a construct the grammar admits but the AST cannot
+    represent (e.g. an integer literal too large) or a limit forbids; carries the
+    offending token or the position of the offending node, and optionally a help line."""
 
-    def __init__(self, message: str, token: Any, code: str = "RLX101") -> None:
+    def __init__(self, message: str, token: Any, code: str = "RLX101",
+                 help: str | None = None) -> None:
         super().__init__(message)
         self.message = message
         self.token = token
         self.code = code
+        self.help = help
+
+    def pos(self) -> ast.Pos | None:
+        if isinstance(self.token, Token):
+            return _tpos(self.token)
+        if isinstance(self.token, ast.Pos):
+            return self.token
+        return None
 
 
 def _pos(meta: Any) -> ast.Pos | None:
@@ -81,6 +103,11 @@ def _tpos(tok: Token) -> ast.Pos:
 
 def _unquote(tok: Token) -> str:
     body = str(tok)[1:-1]
+    if len(body) > MAX_STRING_CHARS:
+        raise SpecSyntaxError(
+            f"string literal of {len(body)} characters; at most {MAX_STRING_CHARS} are "
+            "allowed", tok, code="RLX108",
+            help="a description is one line; keep ids and paths short")
     out, i = [], 0
     escapes = {"n": "\n", "t": "\t", '"': '"', "\\": "\\"}
     while i < len(body):
@@ -111,8 +138,181 @@ def _number(tok: Token, negative: bool = False, pos: ast.Pos | None = None) -> a
     return ast.Num(value=value, is_float=is_float, pos=pos or _tpos(tok))
 
 
-@v_args(meta=True)
-class _ToAst(Transformer):
+_CHAIN_RULES = {"and_op": "and", "or_op": "or", "add_op": "+", "mul_op": "*"}
+"""Rules whose flat chains are regrouped as balanced trees past ``BALANCE_AFTER`` terms:
+the associative operators (``and``/``or`` evaluate left to right, short-circuiting, in
+either grouping; ``-`` and ``/`` are not associative and keep their left nesting)."""
+
+_PASS_THROUGH = frozenset({"paren", "where"})
+"""Rules whose callback returns its child unchanged: no level of nesting of their own."""
+
+
+@dataclass
+class _Chain:
+    """A flat chain ``t1 op t2 op ... tn`` while it is being parsed (left-nested so far)."""
+
+    op: str
+    terms: list[Any]
+    max_term_depth: int
+    head: Any = None
+
+
+def _span(first: Any, last: Any) -> ast.Pos | None:
+    a, b = first.pos, last.pos
+    if a is None or b is None:
+        return a or b
+    return ast.Pos(line=a.line, column=a.column, end_line=b.end_line, end_column=b.end_column)
+
+
+_TYPE_NODES = (ast.IntTypeNode, ast.FloatTypeNode, ast.BoolTypeNode, ast.RecordTypeNode,
+               ast.ListTypeNode, ast.SetTypeNode, ast.FieldDecl)
+_STATEMENT_NODES = (ast.ForEffect, ast.AugEffect, ast.AssignEffect, ast.ScaleEffect,
+                    ast.AddEffect, ast.RemoveEffect)
+_EXPRESSION_NODES = (ast.Num, ast.BoolLit, ast.Path, ast.Call, ast.Unary, ast.Binary,
+                     ast.Compare, ast.Quant, ast.FieldStep, ast.IndexStep)
+
+
+def _category(node: Any) -> str:
+    if isinstance(node, _EXPRESSION_NODES):
+        return "expression"
+    if isinstance(node, _TYPE_NODES):
+        return "type"
+    if isinstance(node, _STATEMENT_NODES):
+        return "statement"
+    return "declaration"
+
+
+def _nesting_error(node: Any) -> SpecSyntaxError:
+    what = _category(node)
+    hint = {
+        "type": "declare fewer levels of records and lists",
+        "statement": "nest fewer `for` loops",
+        "expression": "`- -x` is `x` and `not not p` is `p`; or split the expression over "
+                      "several `require`s",
+    }.get(what, "nest fewer constructs")
+    return SpecSyntaxError(
+        f"this {what} nests more than {MAX_DEPTH} levels deep", node.pos, code="RLX106",
+        help=f"nothing downstream handles trees this deep; {hint}")
+
+
+def _balance(chain: _Chain) -> None:
+    """Regroup a long chain's terms as a balanced tree under its head node, in place (the
+    head is the node its parent holds). Every inner node is marked ``balanced`` so the
+    formatter prints the chain flat again, which parses back to this same tree."""
+    terms, op = chain.terms, chain.op
+
+    def group(lo: int, hi: int) -> Any:  # terms[lo:hi]; recursion is only log2(n) deep
+        if hi - lo == 1:
+            return terms[lo]
+        mid = (lo + hi + 1) // 2
+        return ast.Binary(op=op, left=group(lo, mid), right=group(mid, hi),
+                          pos=_span(terms[lo], terms[hi - 1]), balanced=True)
+
+    n = len(terms)
+    mid = (n + 1) // 2
+    head = chain.head
+    head.left, head.right, head.balanced = group(0, mid), group(mid, n), True
+
+
+class _ToAst:
+    """Builds the AST from lark's parse tree: one method per grammar rule.
+
+    ``build`` walks the tree without recursion (a 20,000-term sum is a 20,000-deep parse
+    tree) and tracks the depth of every node it builds, so that a tree deeper than
+    ``MAX_DEPTH`` is rejected here, with its position, before any recursive phase (the
+    checker, the formatter, the IR's JSON encoder, the runtime) sees it. Flat chains of an
+    associative operator are regrouped into balanced trees (``_CHAIN_RULES``), which is
+    why such a chain never counts as deep.
+    """
+
+    def __init__(self) -> None:
+        self._chains: list[_Chain] = []
+        self._open: dict[int, _Chain] = {}  # id(head node) -> chain it may still extend
+        self._n_ops = 0
+
+    def build(self, tree: Tree) -> ast.Spec:
+        # Post-order without recursion: a reversed pre-order (children pushed left to
+        # right, popped right to left) visits every child before its parent, left to right.
+        order: list[Any] = []
+        todo: list[Any] = [tree]
+        while todo:
+            node = todo.pop()
+            order.append(node)
+            if isinstance(node, Tree):
+                todo.extend(node.children)
+        methods: dict[str, Callable[[Any, list[Any]], Any]] = {}
+        values: list[Any] = []
+        depths: list[int] = []
+        too_deep: Any = None
+        for node in reversed(order):
+            if not isinstance(node, Tree):
+                values.append(node)
+                depths.append(0)
+                continue
+            n = len(node.children)
+            if n:
+                args = values[-n:]
+                del values[-n:]
+                child_depths = depths[-n:]
+                del depths[-n:]
+                deepest = max(child_depths)
+            else:
+                args, child_depths, deepest = [], [], 0
+            name = node.data
+            method = methods.get(name)
+            if method is None:
+                method = methods[name] = getattr(self, name)
+            value = method(node.meta, args)
+            if name in _CHAIN_RULES:
+                depth = self._chain(value, args, child_depths)
+            elif name in _PASS_THROUGH:
+                depth = deepest
+                if name == "paren":  # `(a + b) + c`: the parenthesised chain is closed
+                    self._open.pop(id(value), None)
+            elif isinstance(value, (ast.Num, ast.BoolLit)):
+                depth = 1  # a leaf, also when `- - 3` folded into the literal 3
+            elif isinstance(value, ast.Node):
+                depth = deepest + 1
+            else:
+                depth = deepest
+            if too_deep is not None and isinstance(value, ast.Node) and (
+                    _category(value) != _category(too_deep)):
+                raise _nesting_error(too_deep)
+            if depth > MAX_DEPTH:
+                # report the outermost node of the too-deep expression (or type, or
+                # statement): it is the last one built before a node of another kind
+                too_deep = value
+            values.append(value)
+            depths.append(depth)
+        if too_deep is not None:
+            raise _nesting_error(too_deep)
+        for chain in self._chains:
+            if len(chain.terms) > BALANCE_AFTER:
+                _balance(chain)
+        (spec,) = values
+        return spec
+
+    def _chain(self, node: ast.Binary, args: list[Any], child_depths: list[int]) -> int:
+        """Record ``node`` (``left op right``) in its chain; returns the depth the chain
+        will have once built (balanced, if it grows past ``BALANCE_AFTER`` terms)."""
+        left, right = args
+        d_left, d_right = child_depths
+        chain = self._open.pop(id(left), None)
+        if chain is None or chain.op != node.op:
+            chain = _Chain(node.op, [left], d_left)
+            self._chains.append(chain)
+        chain.terms.append(right)
+        chain.max_term_depth = max(chain.max_term_depth, d_right)
+        chain.head = node
+        self._open[id(node)] = chain
+        n = len(chain.terms)
+        if n <= BALANCE_AFTER:
+            return max(d_left, d_right) + 1
+        return chain.max_term_depth + (n - 1).bit_length()
+
+    def paren(self, meta, c):
+        return c[0]
+
     # ---- top level -------------------------------------------------------------------
     def start(self, meta, items):
         return ast.Spec(items=list(items), pos=_pos(meta))
@@ -218,6 +418,11 @@ class _ToAst(Transformer):
     # ---- operations --------------------------------------------------------------------
     def op_decl(self, meta, c):
         kind, name, desc, unchecked, *body = c
+        self._n_ops += 1
+        if self._n_ops > MAX_OPERATIONS:
+            raise SpecSyntaxError(
+                f"more than {MAX_OPERATIONS} operations in one spec", name, code="RLX109",
+                help="split the domain's operations over several specs")
         return ast.OpDecl(
             direction=kind,
             name=str(name),
@@ -515,26 +720,34 @@ def _syntax_diag(err: UnexpectedInput, text: str, bag: DiagnosticBag) -> None:
 
 def parse_source(text: str, file: str = "<spec>",
                  bag: DiagnosticBag | None = None) -> tuple[ast.Spec | None, DiagnosticBag]:
-    """Parse ``text``. Returns the AST (``None`` on a syntax error) and the diagnostics."""
+    """Parse ``text``. Returns the AST (``None`` on a syntax error or a broken limit) and
+    the diagnostics. Line breaks are normalised first (``lines.normalize_newlines``), so
+    positions are those of ``normalize_newlines(text)``, which has the same lines and
+    columns as ``text`` split by ``str.splitlines``."""
     bag = bag or DiagnosticBag(file=file)
+    if len(text) > MAX_SOURCE_BYTES:
+        bag.error("RLX107", f"the spec has {len(text):,} characters; a spec may have at "
+                  f"most {MAX_SOURCE_BYTES:,}", _START, help="split it into several specs")
+        return None, bag
+    text = normalize_newlines(text)
     try:
         tree = _lark().parse(text)
     except UnexpectedInput as err:
         _syntax_diag(err, text, bag)
         return None, bag
-    comments = _scan_comments(text)
-    transformer = _ToAst()
     try:
-        spec = transformer.transform(tree)
-    except VisitError as err:
-        orig = err.orig_exc
-        if isinstance(orig, SpecSyntaxError):
-            tok = orig.token
-            bag.error(orig.code, orig.message, _tpos(tok) if isinstance(tok, Token) else None)
-            return None, bag
-        raise orig from None
-    spec.comments = comments
+        spec = _ToAst().build(tree)
+    except SpecSyntaxError as err:
+        bag.error(err.code, err.message, err.pos(), help=err.help)
+        return None, bag
+    except RecursionError:  # pragma: no cover - the builder does not recurse; last resort
+        bag.error("RLX106", "the spec nests too deeply to be parsed", _START)
+        return None, bag
+    spec.comments = _scan_comments(text)
     return spec, bag
+
+
+_START = ast.Pos(line=1, column=1, end_line=1, end_column=2)
 
 
 def _scan_comments(text: str) -> list[ast.Comment]:
@@ -564,9 +777,8 @@ def decode_source(data: bytes, bag: DiagnosticBag) -> str | None:
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as err:
-        before = data[: err.start]
-        line = before.count(b"\n") + 1
-        col = err.start - (before.rfind(b"\n") + 1) + 1
+        before = data[: err.start].decode("utf-8", errors="replace")
+        line, col = line_col(before, len(before))
         bag.error("RLX104", f"invalid UTF-8 byte 0x{data[err.start]:02x}",
                   ast.Pos(line=line, column=col, end_line=line, end_column=col + 1),
                   help="save the file as UTF-8")
@@ -575,8 +787,7 @@ def decode_source(data: bytes, bag: DiagnosticBag) -> str | None:
         text = text[1:]
     if "\x00" in text:
         idx = text.index("\x00")
-        line = text.count("\n", 0, idx) + 1
-        col = idx - (text.rfind("\n", 0, idx) + 1) + 1
+        line, col = line_col(text, idx)
         bag.error("RLX104", "NUL character in source",
                   ast.Pos(line=line, column=col, end_line=line, end_column=col + 1))
         return None
@@ -585,10 +796,12 @@ def decode_source(data: bytes, bag: DiagnosticBag) -> str | None:
 
 def parse_file(path: str | FsPath, display: str | None = None
                ) -> tuple[ast.Spec | None, DiagnosticBag, str | None]:
-    """Read and parse a file; returns (spec, diagnostics, text)."""
+    """Read and parse a file; returns (spec, diagnostics, text). Raises
+    ``inputs.InputFileError`` when ``path`` is not a readable regular file of at most
+    ``MAX_SOURCE_BYTES``."""
     name = display or str(path)
     bag = DiagnosticBag(file=name)
-    data = FsPath(path).read_bytes()
+    data = read_input_file(path, what="spec", max_bytes=MAX_SOURCE_BYTES)
     text = decode_source(data, bag)
     if text is None:
         return None, bag, None
