@@ -10,6 +10,8 @@ guard facts that lint rules read. What it emits per operation is plain JSON (the
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,6 +59,7 @@ class Sym:
     partial: bool = False  # bound by a filtered or existential quantifier
     filter_dump: Any = None
     used: bool = False
+    existential: bool = False  # bound by `any`: a guard on it holds for one element only
 
 
 @dataclass
@@ -71,17 +74,46 @@ class TI:
     mono: dict[str, tuple[int, bool, Any]] = field(default_factory=dict)
     """State keys the value is monotone in: key -> (sign, partial, filter)."""
     sym: Sym | None = None
+    truth: bool | None = None
+    """For a condition: its value when the compiler can tell it on every state."""
 
 
 @dataclass(frozen=True)
 class Fact:
-    """``require`` bounds ``key`` on ``side`` ("lo"/"hi")."""
+    """``require`` bounds ``key`` on ``side`` ("lo"/"hi").
+
+    What it proves is in the other fields: a fact is *direct* when one side of the
+    comparison is exactly the variable (not ``x`` in ``x + 1 <= ...``), ``bound`` is the
+    best the other side's interval gives (``x <= lander.y - 2`` bounds ``x`` by at most
+    the largest ``lander.y - 2``), ``seq`` orders it among the operation's statements,
+    and a fact under ``any`` holds for one element only (``existential``)."""
 
     key: str
     side: str
     partial: bool
     filter_dump: Any
     pos: ast.Pos | None
+    direct: bool = False
+    bound: float | None = None
+    seq: int = 0
+    existential: bool = False
+    path: str | None = None
+    """For a direct fact through an index (``terrain[5].height``): the path's exact text,
+    and whether its index reads no state (a constant or a parameter)."""
+    fixed_index: bool = False
+
+
+@dataclass(frozen=True)
+class ExprFact:
+    """``require E <= R``: the value of ``E`` when the guard ran is at most ``bound``.
+    It still holds wherever ``E`` is evaluated again with nothing it ``reads`` written in
+    between."""
+
+    dump: str
+    side: str
+    bound: float
+    seq: int
+    reads: frozenset[str]
 
 
 @dataclass
@@ -91,6 +123,8 @@ class EffectInfo:
     filter_dump: Any = None
     in_loop: bool = False
     kind: str = ""
+    seq: int = 0
+    reads: frozenset[str] = frozenset()
 
 
 @dataclass
@@ -99,11 +133,15 @@ class OpInfo:
 
     decl: ast.OpDecl
     facts: list[Fact] = field(default_factory=list)
-    expr_facts: list[tuple[Any, str]] = field(default_factory=list)
+    expr_facts: list[ExprFact] = field(default_factory=list)
     effects: list[EffectInfo] = field(default_factory=list)
     requires: list[ast.RequireStmt] = field(default_factory=list)
     symbols: list[Sym] = field(default_factory=list)
     ir: dict[str, Any] | None = None
+    guard_reads: list[tuple[ast.RequireStmt, frozenset[str], bool]] = field(
+        default_factory=list)
+    """Per ``require``: what it reads (state keys, ``param:NAME``) and whether it is
+    always true; RLX501 asks for a guard that reads something the operation changes."""
 
 
 def leaf_check(t: FieldType) -> dict[str, Any]:
@@ -116,7 +154,7 @@ def leaf_check(t: FieldType) -> dict[str, Any]:
 
 def scalar_interval(t: FieldType) -> Interval | None:
     if isinstance(t, IntType):
-        return Interval(float(t.lo), float(t.hi), True)
+        return Interval(t.lo, t.hi, True)  # ints stay exact, as at run time
     if isinstance(t, FloatType):
         return Interval(float(t.lo), float(t.hi), False)
     return None
@@ -129,13 +167,18 @@ def type_name(t: FieldType) -> str:
 
 def _num_type(iv: Interval) -> FieldType:
     if iv.is_int:
-        return IntType(lo=int(iv.lo), hi=int(iv.hi)) if _finite(iv) else FloatType(lo=iv.lo,
-                                                                                   hi=iv.hi)
-    return FloatType(lo=iv.lo, hi=iv.hi)
+        return IntType(lo=int(iv.lo), hi=int(iv.hi))
+    return FloatType(lo=float(iv.lo), hi=float(iv.hi))
 
 
-def _finite(iv: Interval) -> bool:
-    return abs(iv.lo) < 1e18 and abs(iv.hi) < 1e18
+def affects(written: str, read: str) -> bool:
+    """Does writing state key ``written`` change what reading ``read`` sees? (``*`` is read
+    by a helper call, which may look at anything.)"""
+    if read == "*":
+        return not written.startswith("param:")
+    if written == read:
+        return True
+    return any(read.startswith(written + c) or written.startswith(read + c) for c in ".[")
 
 
 class OpChecker:
@@ -163,8 +206,21 @@ class OpChecker:
         self.guard_stack: list[tuple[bool, Any]] = []
         self.guard_pos: ast.Pos | None = None
         self.ok = True
-        self._bounds: list[tuple[Interval, Interval, str, ast.Pos | None]] = []
-        self._add_bounds: list[tuple[Interval, Interval, str, ast.FieldInit, Any]] = []
+        self._bounds: list[tuple[Interval, Interval, str, ast.Pos | None, int, Any, str]] = []
+        self._add_bounds: list[tuple[Interval, Interval, str, ast.FieldInit, int,
+                                     frozenset[str]]] = []
+        self.seq = 0  # statements and effects in the order they run
+        self.guard_seq = 0
+        self.reads: list[set[str]] = []  # open collectors of what expressions read
+        self.writes: list[tuple[int, str]] = []  # (seq, key) of every effect so far
+        self.loops: list[tuple[str, int]] = []  # enclosing `for`: (variable, iterations)
+        self.filter_reads: dict[str, frozenset[str]] = {}
+        self.steps: dict[str, float] = {}  # RLX503: movement per key in one application
+        self.step_warned: set[str] = set()
+        self.removed: set[str] = set()
+        self.conjuncts: list[ExprFact] = []  # facts of the left side of an enclosing `and`
+        self.cur_filter: Any = None  # the loop filter and target of the effect in hand
+        self.cur_target = ""
 
     # ---- diagnostics helpers -------------------------------------------------------------
     def err(self, code: str, msg: str, pos: ast.Pos | None, help: str | None = None) -> None:
@@ -217,6 +273,7 @@ class OpChecker:
         return self.info
 
     def stmt(self, s: Any, loop_filter: Any, in_loop: bool) -> dict[str, Any] | None:
+        self.seq += 1
         if isinstance(s, ast.ParamStmt):
             return self.param(s)
         if isinstance(s, ast.PickStmt):
@@ -234,6 +291,10 @@ class OpChecker:
                 self.err("RLX303", f"empty range {d.lo.value}..{d.hi.value}", d.pos)
                 return None
             if d.lo.is_float or d.hi.is_float:
+                if not (math.isfinite(float(d.lo.value)) and math.isfinite(float(d.hi.value))):
+                    self.err("RLX303", f"range {self.text_of(d.pos)} has an infinite bound",
+                             d.pos)
+                    return None
                 dist = {"kind": "float", "lo": float(d.lo.value), "hi": float(d.hi.value),
                         "lo_open": False, "hi_open": False}
                 t = FloatType(lo=float(d.lo.value), hi=float(d.hi.value))
@@ -242,8 +303,17 @@ class OpChecker:
                 t = IntType(lo=int(d.lo.value), hi=int(d.hi.value))
         elif isinstance(d, ast.IntervalDomain):
             lo, hi = float(d.lo.value), float(d.hi.value)
-            if lo > hi or (lo == hi and (d.lo_open or d.hi_open)):
-                self.err("RLX303", f"empty interval {self.text_of(d.pos)}", d.pos)
+            # the smallest and largest doubles inside: an open interval between two
+            # adjacent doubles holds none, and sampling from it could never end
+            first = math.nextafter(lo, math.inf) if d.lo_open else lo
+            last = math.nextafter(hi, -math.inf) if d.hi_open else hi
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                self.err("RLX303", f"interval {self.text_of(d.pos)} has an infinite bound",
+                         d.pos)
+                return None
+            if first > last:
+                self.err("RLX303", f"empty interval {self.text_of(d.pos)}: it holds no "
+                         "floating-point number", d.pos)
                 return None
             dist = {"kind": "float", "lo": lo, "hi": hi, "lo_open": d.lo_open,
                     "hi_open": d.hi_open}
@@ -307,16 +377,41 @@ class OpChecker:
         self.info.requires.append(s)
         self.guard_mode += 1
         self.guard_pos = s.pos
+        self.guard_seq = self.seq
+        self.reads.append(set())
         try:
-            cond = self.cond(s.cond)
+            r = self.expr(s.cond)
         finally:
             self.guard_mode -= 1
-        if cond is None:
+            reads = frozenset(self.reads.pop())
+        if r is None:
             return None
+        ti, cond = r
+        if not isinstance(ti.type, BoolType):
+            self.err("RLX203", f"expected a condition (bool), found {type_name(ti.type)}",
+                     s.cond.pos)
+            return None
+        self.info.guard_reads.append((s, reads, ti.truth is True))
+        # A guard on a value the operation writes restates its declared domain when it
+        # cannot fail (the runtime checks every write against it): that is the guard
+        # RLX302 asks for, not a mistake. Elsewhere a guard that cannot fail is one.
+        restates = ti.truth is True and any(affects(w, r) for _, w in self.writes
+                                            for r in reads)
+        if ti.truth is not None and not restates:
+            self.bag.warning(
+                "RLX505", f"this guard is {'always' if ti.truth else 'never'} true, on every "
+                "state", s.cond.pos,
+                help="a guard that cannot fail keeps nothing out" if ti.truth else
+                "the operation can never apply")
         return {"k": "require", "cond": cond, "src": src(self.file, s.pos),
                 "text": self.text_of(s.cond.pos)}
 
     def cond(self, e: Any) -> Any:
+        r = self.condition(e)
+        return r[0] if r is not None else None
+
+    def condition(self, e: Any) -> tuple[Any, bool | None] | None:
+        """A condition's IR and, where the compiler can tell, its constant truth value."""
         r = self.expr(e)
         if r is None:
             return None
@@ -325,7 +420,7 @@ class OpChecker:
             self.err("RLX203", f"expected a condition (bool), found {type_name(ti.type)}",
                      e.pos)
             return None
-        return ir
+        return ir, ti.truth
 
     # ---- effects ------------------------------------------------------------------------
     def effect(self, e: Any, loop_filter: Any, in_loop: bool) -> dict[str, Any] | None:
@@ -335,6 +430,22 @@ class OpChecker:
             return self.remove(e)
         if isinstance(e, ast.AddEffect):
             return self.add(e)
+        self.cur_filter = loop_filter
+        self.cur_target = _key(dump(e.target))
+        n_effects = len(self.info.effects)
+        self.reads.append(set())
+        try:
+            ir = self.scalar_effect(e, loop_filter, in_loop)
+        finally:
+            reads = frozenset(self.reads.pop())
+        if len(self.info.effects) > n_effects:
+            info = self.info.effects[-1]
+            info.reads = reads
+            self.writes.append((self.seq, info.key))
+        return ir
+
+    def scalar_effect(self, e: Any, loop_filter: Any, in_loop: bool
+                      ) -> dict[str, Any] | None:
         tgt = self.target(e.target)
         if tgt is None:
             # still check the right-hand side, so its errors are reported too
@@ -348,7 +459,8 @@ class OpChecker:
                      "effects change numbers", e.target.pos)
             return None
         key = ti.key or "?"
-        self.info.effects.append(EffectInfo(key, e.pos, loop_filter, in_loop, e.kind))
+        self.info.effects.append(EffectInfo(key, e.pos, loop_filter, in_loop, e.kind,
+                                            seq=self.seq))
         check = leaf_check(ti.type)
         if isinstance(e, ast.AugEffect):
             r = self.expr(e.value)
@@ -472,11 +584,27 @@ class OpChecker:
                      f"`{'unrelax' if kind == 'relax' else 'relax'}`")
 
     def large_step(self, step: float, dom: Interval, e: Any, key: str) -> None:
+        """RLX503 counts what one application does: an effect inside loops runs once per
+        iteration of every loop that does not pick a new element for it each time, and
+        several effects on one variable add up."""
         width = dom.width
-        if width > 0 and step > LARGE_STEP_FRACTION * width:
+        root = e.target.root
+        times = 1
+        for var, n in self.loops:
+            if var != root:
+                times *= n
+        total = self.steps.get(key, 0.0) + step * times
+        self.steps[key] = total
+        if width > 0 and total > LARGE_STEP_FRACTION * width and key not in self.step_warned:
+            self.step_warned.add(key)
+            how = "" if total == step else (
+                f" (this effect {'runs ' + str(times) + ' times' if times > 1 else 'adds'}"
+                f"{' and adds' if times > 1 and total > step * times else ''} to the other "
+                "effects on it)" if total > step * times else f" (this effect runs {times} "
+                "times)")
             self.bag.warning(
-                "RLX503", f"one application can move `{key}` by up to {step:g}, "
-                f"{100 * step / width:.0f}% of its domain {dom.text()}", e.pos,
+                "RLX503", f"one application can move `{key}` by up to {total:g}{how}, "
+                f"{100 * total / width:.0f}% of its domain {dom.text()}", e.pos,
                 help=f"relax cautiously, in small steps: keep a step within "
                 f"{int(100 * LARGE_STEP_FRACTION)}% of the domain",
             )
@@ -485,7 +613,8 @@ class OpChecker:
                        pos: ast.Pos | None, clamp: bool | None) -> None:
         if result is None:
             return
-        self._bounds.append((result, dom, key, pos))
+        self._bounds.append((result, dom, key, pos, self.seq, self.cur_filter,
+                             self.cur_target))
 
     def for_effect(self, e: ast.ForEffect, loop_filter: Any, in_loop: bool
                    ) -> dict[str, Any] | None:
@@ -503,13 +632,25 @@ class OpChecker:
                                        e.pos)))
         if not all(bound):
             return None
-        where_ir = self.cond(e.where) if e.where is not None else None
+        self.reads.append(set())
+        try:
+            where_ir = self.cond(e.where) if e.where is not None else None
+        finally:
+            where_reads = frozenset(self.reads.pop())
         filt = dump(e.where)
+        if filt is not None:
+            self.filter_reads[_key(filt)] = where_reads
+        n = ti.type.length if isinstance(ti.type, ListType) else ti.type.max_size
+        self.loops.append((e.var, n))
         body = []
-        for sub in e.body:
-            ir = self.effect(sub, filt if filt is not None else loop_filter, True)
-            if ir is not None:
-                body.append(ir)
+        try:
+            for sub in e.body:
+                self.seq += 1
+                ir = self.effect(sub, filt if filt is not None else loop_filter, True)
+                if ir is not None:
+                    body.append(ir)
+        finally:
+            self.loops.pop()
         self.unbind(e.var)
         if e.index_var:
             self.unbind(e.index_var)
@@ -531,7 +672,19 @@ class OpChecker:
             self.err("RLX212", f"cannot remove from `{coll_key}`: only sets change size "
                      "(a list has a fixed length)", e.pos)
             return None
-        self.info.effects.append(EffectInfo(coll_key or "?", e.pos, None, False, "remove"))
+        if self.loops:
+            self.err("RLX213", f"`remove {e.name}` inside a loop runs once per iteration, "
+                     f"but `{e.name}` can be removed only once", e.pos,
+                     help="move the `remove` out of the loop")
+            return None
+        if e.name in self.removed:
+            self.err("RLX213", f"`{e.name}` is removed twice; the second `remove` always "
+                     "fails", e.pos, help="remove each picked element once")
+            return None
+        self.removed.add(e.name)
+        self.writes.append((self.seq, coll_key or "?"))
+        self.info.effects.append(EffectInfo(coll_key or "?", e.pos, None, False, "remove",
+                                            seq=self.seq))
         self.prove(Count(-1), coll_key or "?", None, e.pos)
         return {"k": "remove", "name": e.name, "coll": sym.coll_ir, "src": src(self.file, e.pos)}
 
@@ -550,13 +703,19 @@ class OpChecker:
         fields_ir: dict[str, Any] = {}
         checks: dict[str, Any] = {}
         seen: set[str] = set()
+        all_reads: set[str] = set()
         for f in e.fields:
             if f.name in seen:
                 self.err("RLX211", f"field `{f.name}` is given twice", f.pos)
                 continue
             seen.add(f.name)
             ftype = elem.fields.get(f.name)
-            rv = self.expr(f.value)
+            self.reads.append(set())
+            try:
+                rv = self.expr(f.value)
+            finally:
+                field_reads = frozenset(self.reads.pop())
+            all_reads |= field_reads
             if ftype is None:
                 self.err("RLX211", f"`{ti.key}` elements have no field `{f.name}`", f.pos,
                          help=f"fields are: {', '.join(elem.fields)}")
@@ -574,7 +733,7 @@ class OpChecker:
                 dom = scalar_interval(ftype)
                 if not vti.interval.within(dom):
                     self._add_bounds.append((vti.interval, dom, f"{ti.key}[*].{f.name}",
-                                             f, e))
+                                             f, self.seq, field_reads))
             else:
                 self.err("RLX203", f"field `{f.name}` is {type_name(ftype)}; only scalar "
                          "fields can be set", f.pos)
@@ -587,7 +746,9 @@ class OpChecker:
                      help="give every field a value")
         if e.bind:
             self.bind(Sym(e.bind, "bind", elem, e.pos, key=f"{ti.key}[*]"))
-        self.info.effects.append(EffectInfo(ti.key or "?", e.pos, None, False, "add"))
+        self.info.effects.append(EffectInfo(ti.key or "?", e.pos, None, False, "add",
+                                            seq=self.seq, reads=frozenset(all_reads)))
+        self.writes.append((self.seq, ti.key or "?"))
         self.prove(Count(+1), ti.key or "?", None, e.pos)
         return {"k": "add", "coll": coll_ir, "fields": fields_ir, "checks": checks,
                 "max_size": ti.type.max_size, "bind": e.bind, "src": src(self.file, e.pos)}
@@ -608,34 +769,96 @@ class OpChecker:
 
     # ---- bounds & guards --------------------------------------------------------------------
     def check_bounds_and_guards(self) -> None:
+        """RLX302/RLX304: an effect whose result can leave its declared domain needs a
+        guard that *implies* the bound on the value it produced (see ``_covers``)."""
         facts = self.info.facts
-        for result, dom, key, pos in self._bounds:
+        for result, dom, key, pos, seq, filt, target in self._bounds:
             for side, out in (("lo", result.lo < dom.lo), ("hi", result.hi > dom.hi)):
                 if not out:
                     continue
-                # statements run in order, so only a guard after the effect sees its result
-                if any(f.key == key and f.side == side and _after(f.pos, pos) for f in facts):
-                    continue
                 bound = dom.lo if side == "lo" else dom.hi
+                if any(self._covers(f, key, side, bound, seq, filt, target) for f in facts):
+                    continue
                 self.err("RLX302", f"`{key}` can reach {result.text()}, beyond its declared "
                          f"{'lower' if side == 'lo' else 'upper'} bound {bound:g}", pos,
-                         help=f"add a guard such as `require ... {key.split('.')[-1]} "
-                         f"{'>=' if side == 'lo' else '<='} {bound:g}`, or clamp the value")
-        for iv, dom, key, f, _e in self._add_bounds:
-            want = dump(f.value)
+                         help=f"add a guard after the effect such as `require ... "
+                         f"{key.split('.')[-1]} {'>=' if side == 'lo' else '<='} {bound:g}`, "
+                         "or clamp the value")
+        for iv, dom, key, f, seq, reads in self._add_bounds:
+            want = _key(dump(f.value))
             for side, out in (("lo", iv.lo < dom.lo), ("hi", iv.hi > dom.hi)):
                 if not out:
                     continue
-                covered = any(k == key and s == side for k, s in
-                              ((x.key, x.side) for x in facts))
-                covered = covered or (want, side) in self.info.expr_facts
+                bound = dom.lo if side == "lo" else dom.hi
+                covered = any(self._covers(x, key, side, bound, seq, None) for x in facts)
+                covered = covered or any(
+                    ef.dump == want and ef.side == side and _tighter(ef.bound, bound, side)
+                    and self._unchanged(reads, seq, ef.seq) for ef in self.info.expr_facts)
                 if covered:
                     continue
-                bound = dom.lo if side == "lo" else dom.hi
                 self.err("RLX304", f"field `{f.name}` can be {iv.text()}, beyond its declared "
                          f"{'lower' if side == 'lo' else 'upper'} bound {bound:g}", f.value.pos,
                          help=f"guard it: `require {self.text_of(f.value.pos)} "
                          f"{'>=' if side == 'lo' else '<='} {bound:g}`")
+
+    def _covers(self, f: Fact, key: str, side: str, bound: float, seq: int, filt: Any,
+                target: str | None = None) -> bool:
+        """Does guard fact ``f`` prove that the value an effect (at ``seq``, in a loop with
+        filter ``filt``) wrote to ``key`` stays within ``bound``? Only if the guard names
+        the variable itself and compares it with something no looser than the bound; runs
+        after the effect with nothing writing the key in between; and holds for every
+        element the effect changed: not under `any`, and filtered only by the effect's own
+        filter, which must read nothing the operation writes (else the guard's filter,
+        evaluated after the effect, selects other elements than the loop's did)."""
+        if f.key != key or f.side != side or not f.direct or f.existential:
+            return False
+        if f.bound is None or not _tighter(f.bound, bound, side):
+            return False
+        if f.seq <= seq or any(seq < s < f.seq and affects(k, key) for s, k in self.writes):
+            return False
+        if f.partial:
+            if f.path is not None:  # `terrain[5].height` guards only `terrain[5].height`
+                return f.fixed_index and f.path == target
+            return (filt is not None and f.filter_dump == filt
+                    and self._invariant(filt))
+        return True
+
+    def _invariant(self, filt: Any) -> bool:
+        reads = self.filter_reads.get(_key(filt))
+        if reads is None:
+            return False
+        return not any(affects(w, r) for _, w in self.writes for r in reads)
+
+    def _unchanged(self, reads: frozenset[str], a: int, b: int) -> bool:
+        """Nothing between statements ``a`` and ``b`` (the later one excluded, the earlier
+        one included when it is ``a`` and it comes first) writes what ``reads`` names."""
+        lo, hi = (a, b) if a < b else (b, a)
+        first_included = a < b  # an effect at ``a`` runs before a later guard sees it
+        return not any((lo < s < hi or (first_included and s == lo)) and affects(w, r)
+                       for s, w in self.writes for r in reads)
+
+    def narrow(self, e: Any, iv: Interval) -> Interval:
+        """An expression evaluated again after a top-level guard bounded it, with nothing
+        it reads written in between, keeps the guard's bound (``require ego.cell + gap
+        <= 99`` then ``free(lane, ego.cell + gap)``)."""
+        want = _key(dump(e))
+        lo, hi = iv.lo, iv.hi
+        for ef in [*self.info.expr_facts, *self.conjuncts]:
+            if ef.dump != want or (ef.seq >= self.seq and ef not in self.conjuncts):
+                continue
+            if any(ef.seq < s < self.seq and affects(w, r) for s, w in self.writes
+                   for r in ef.reads):
+                continue
+            b = ef.bound
+            if iv.is_int:
+                b = math.floor(b) if ef.side == "hi" else math.ceil(b)
+            if ef.side == "hi":
+                hi = min(hi, b)
+            else:
+                lo = max(lo, b)
+        if lo > hi:
+            return iv
+        return Interval(lo, hi, iv.is_int)
 
     # ---- targets ------------------------------------------------------------------------
     def target(self, p: ast.Path) -> tuple[TI, Any] | None:
@@ -665,16 +888,33 @@ class OpChecker:
     # ---- expressions ------------------------------------------------------------------------
     def expr(self, e: Any) -> tuple[TI, Any] | None:
         m = getattr(self, "x_" + e.kind)
-        return m(e)
+        try:
+            r = m(e)
+        except OverflowError:
+            self.err("RLX307", "a number here is too large to compute with", e.pos)
+            return None
+        if r is None:
+            return None
+        ti = r[0]
+        if ti.interval is not None:
+            if not ti.interval.finite:
+                self.err("RLX307", f"this expression can overflow: its value can reach "
+                         f"{ti.interval.text()}", e.pos,
+                         help="keep numbers within the range of a double")
+                return None
+            if ((self.info.expr_facts or self.conjuncts) and not self.loops
+                    and e.kind in ("binary", "path", "call", "unary")):
+                ti.interval = self.narrow(e, ti.interval)
+        return r
 
     def x_num(self, e: ast.Num) -> tuple[TI, Any]:
-        iv = Interval.point(float(e.value), not e.is_float)
+        iv = Interval.point(float(e.value) if e.is_float else int(e.value), not e.is_float)
         t: FieldType = (FloatType(lo=float(e.value), hi=float(e.value)) if e.is_float
                         else IntType(lo=int(e.value), hi=int(e.value)))
         return TI(t, iv), {"k": "const", "v": e.value}
 
     def x_bool(self, e: ast.BoolLit) -> tuple[TI, Any]:
-        return TI(BoolType()), {"k": "const", "v": e.value}
+        return TI(BoolType(), truth=e.value), {"k": "const", "v": e.value}
 
     def x_path(self, p: ast.Path) -> tuple[TI, Any] | None:
         sym = self.scope.get(p.root)
@@ -731,6 +971,12 @@ class OpChecker:
                 ir = {"k": "index", "of": ir, "at": iir}
                 key = f"{key}[*]" if key else None
                 partial = True
+        if self.reads:
+            read = key if key is not None else (
+                f"param:{p.root}" if sym is not None and sym.kind == "param" else None)
+            if read is not None:
+                for collector in self.reads:
+                    collector.add(read)
         ti = TI(t, scalar_interval(t), key=key, partial=partial, filter_dump=filt, sym=sym)
         if key is not None and ti.interval is not None:
             ti.mono = {key: (1, partial, filt)}
@@ -762,9 +1008,20 @@ class OpChecker:
                 self.err("RLX204", f"argument `{p.name}` of `{c.name}` must be "
                          f"{type_name(want)}, found {type_name(ti.type)}", a.pos)
                 return None
+            dom = scalar_interval(want)
+            if dom is not None and ti.interval is not None and not ti.interval.within(dom):
+                self.err("RLX214", f"argument `{p.name}` of `{c.name}` can be "
+                         f"{ti.interval.text()}, outside the helper's domain {dom.text()}",
+                         a.pos, help=f"guard it before the call, e.g. `require "
+                         f"{self.text_of(a.pos)} <= {want.hi:g}`"  # type: ignore[union-attr]
+                         if ti.interval.hi > dom.hi else "guard it before the call")
+                return None
+        for collector in self.reads:
+            collector.add("*")  # a helper sees the whole view
         ret = sig.returns
         return TI(ret, scalar_interval(ret)), {
-            "k": "helper", "name": c.name, "args": [ir for _, ir in args]}  # type: ignore[misc]
+            "k": "helper", "name": c.name, "args": [ir for _, ir in args],  # type: ignore[misc]
+            "checks": [leaf_check(p.type) for p in sig.params], "returns": leaf_check(ret)}
 
     def builtin(self, c: ast.Call, args: list[tuple[TI, Any]]) -> tuple[TI, Any] | None:
         n = BUILTINS[c.name]
@@ -804,12 +1061,14 @@ class OpChecker:
             saved = self.guard_mode
             self.guard_mode = 0  # a negated comparison bounds nothing we can use
             try:
-                ir = self.cond(u.operand)
+                r = self.condition(u.operand)
             finally:
                 self.guard_mode = saved
-            if ir is None:
+            if r is None:
                 return None
-            return TI(BoolType()), {"k": "not", "a": ir}
+            ir, inner = r
+            return TI(BoolType(), truth=None if inner is None else not inner), {"k": "not",
+                                                                               "a": ir}
         r = self.expr(u.operand)
         if r is None:
             return None
@@ -825,13 +1084,24 @@ class OpChecker:
             saved = self.guard_mode
             if b.op == "or":
                 self.guard_mode = 0
+            n_facts, n_conj = len(self.info.expr_facts), len(self.conjuncts)
             try:
-                la, lb = self.cond(b.left), self.cond(b.right)
+                ra = self.condition(b.left)
+                if b.op == "and" and self.guard_mode > 0 and not self.guard_stack:
+                    # `a and b` evaluates b only where a holds: a's bounds apply inside b
+                    self.conjuncts.extend(self.info.expr_facts[n_facts:])
+                rb = self.condition(b.right)
             finally:
                 self.guard_mode = saved
-            if la is None or lb is None:
+                del self.conjuncts[n_conj:]
+            if ra is None or rb is None:
                 return None
-            return TI(BoolType()), {"k": b.op, "a": la, "b": lb}
+            (la, ta), (lb, tb) = ra, rb
+            if b.op == "and":
+                truth = False if False in (ta, tb) else True if ta is tb is True else None
+            else:
+                truth = True if True in (ta, tb) else False if ta is tb is False else None
+            return TI(BoolType(), truth=truth), {"k": b.op, "a": la, "b": lb}
         ra, rb = self.expr(b.left), self.expr(b.right)
         if ra is None or rb is None:
             return None
@@ -863,38 +1133,73 @@ class OpChecker:
         return TI(_num_type(iv), iv, mono=mono), {"k": "bin", "op": b.op, "a": ia, "b": ib}
 
     def x_compare(self, c: ast.Compare) -> tuple[TI, Any] | None:
-        ra, rb = self.expr(c.left), self.expr(c.right)
+        # the operands themselves are never facts (`(x <= 5) == false` bounds nothing)
+        saved = self.guard_mode
+        self.guard_mode = 0
+        reads_a: set[str] = set()
+        reads_b: set[str] = set()
+        try:
+            self.reads.append(reads_a)
+            ra = self.expr(c.left)
+            self.reads.pop()
+            self.reads.append(reads_b)
+            rb = self.expr(c.right)
+            self.reads.pop()
+        finally:
+            self.guard_mode = saved
         if ra is None or rb is None:
             return None
         (ta, ia), (tb, ib) = ra, rb
+        for collector in self.reads:
+            collector |= reads_a | reads_b
+        truth: bool | None = None
         if isinstance(ta.type, BoolType) and isinstance(tb.type, BoolType):
             if c.op not in ("==", "!="):
                 self.err("RLX203", f"`{c.op}` compares numbers, not booleans", c.pos)
                 return None
+            if ta.truth is not None and tb.truth is not None:
+                truth = (ta.truth == tb.truth) == (c.op == "==")
         elif ta.interval is None or tb.interval is None:
             bad = c.left if ta.interval is None else c.right
             self.err("RLX203", "comparison of a number with a "
                      f"{type_name((ta if ta.interval is None else tb).type)}", bad.pos)
             return None
-        if self.guard_mode > 0:
-            self.record_facts(c, ta, tb)
-        return TI(BoolType()), {"k": "cmp", "op": c.op, "a": ia, "b": ib}
+        else:
+            truth = _decided(c, ta.interval, tb.interval)
+            if self.guard_mode > 0:
+                self.record_facts(c, ta, tb, frozenset(reads_a), frozenset(reads_b))
+        return TI(BoolType(), truth=truth), {"k": "cmp", "op": c.op, "a": ia, "b": ib}
 
-    def record_facts(self, c: ast.Compare, ta: TI, tb: TI) -> None:
+    def record_facts(self, c: ast.Compare, ta: TI, tb: TI, reads_a: frozenset[str],
+                     reads_b: frozenset[str]) -> None:
         sides = {"<": ("hi", "lo"), "<=": ("hi", "lo"), ">": ("lo", "hi"), ">=": ("lo", "hi"),
                  "==": ("both", "both"), "!=": (None, None)}[c.op]
         q_partial = any(p for p, _ in self.guard_stack)
         q_filter = next((f for _, f in reversed(self.guard_stack) if f is not None), None)
-        for ti, side, expr in ((ta, sides[0], c.left), (tb, sides[1], c.right)):
-            if side is None:
+        top = not self.guard_stack
+        for ti, side, expr, other, reads in ((ta, sides[0], c.left, tb, reads_a),
+                                             (tb, sides[1], c.right, ta, reads_b)):
+            if side is None or ti.interval is None or other.interval is None:
                 continue
             for s in ("lo", "hi") if side == "both" else (side,):
-                self.info.expr_facts.append((dump(expr), s))
+                bound = other.interval.hi if s == "hi" else other.interval.lo
+                if top:
+                    self.info.expr_facts.append(
+                        ExprFact(_key(dump(expr)), s, bound, self.guard_seq, reads))
                 for key, (sign, partial, filt) in ti.mono.items():
                     eff_side = s if sign > 0 else ("lo" if s == "hi" else "hi")
-                    self.info.facts.append(Fact(key, eff_side, partial or q_partial,
-                                                filt if filt is not None else q_filter,
-                                                self.guard_pos))
+                    direct = (sign > 0 and ti.key == key and len(ti.mono) == 1
+                              and expr.kind == "path")
+                    existential = q_partial or (ti.sym is not None and ti.sym.existential)
+                    indexed = direct and any(isinstance(st, ast.IndexStep) for st in expr.steps)
+                    self.info.facts.append(Fact(
+                        key, eff_side, partial or q_partial,
+                        filt if filt is not None else q_filter, self.guard_pos,
+                        direct=direct, bound=bound if direct else None, seq=self.guard_seq,
+                        existential=existential,
+                        path=_key(dump(expr)) if indexed else None,
+                        fixed_index=indexed and all(r == key or r.startswith("param:")
+                                                    for r in reads)))
 
     def x_quant(self, q: ast.Quant) -> tuple[TI, Any] | None:
         r = self.expr(q.coll)
@@ -907,7 +1212,8 @@ class OpChecker:
         partial = q.quantifier == "any" or q.where is not None
         filt = dump(q.where)
         sym = Sym(q.var, "quant", ti.type.element, q.pos,
-                  key=f"{ti.key}[*]" if ti.key else None, partial=partial, filter_dump=filt)
+                  key=f"{ti.key}[*]" if ti.key else None, partial=partial, filter_dump=filt,
+                  existential=q.quantifier == "any")
         ok = self.bind(sym)
         if q.index_var:
             n = ti.type.length if isinstance(ti.type, ListType) else ti.type.max_size
@@ -917,30 +1223,110 @@ class OpChecker:
             return None
         saved = self.guard_mode
         self.guard_mode = 0
+        self.reads.append(set())
         try:
             where_ir = self.cond(q.where) if q.where is not None else None
         finally:
             self.guard_mode = saved
+            where_reads = frozenset(self.reads.pop())
+        for collector in self.reads:
+            collector |= where_reads
+        if filt is not None:
+            self.filter_reads.setdefault(_key(filt), where_reads)
         self.guard_stack.append((q.quantifier == "any", None))
         try:
-            body_ir = self.cond(q.body)
+            body = self.condition(q.body)
         finally:
             self.guard_stack.pop()
+        body_ir, body_truth = body if body is not None else (None, None)
+        # `all` of something always true is true, `any` of something never true is false
+        truth = (True if q.quantifier == "all" and body_truth is True else
+                 False if q.quantifier == "any" and body_truth is False else None)
         self.unbind(q.var)
         if q.index_var:
             self.unbind(q.index_var)
         if body_ir is None or (q.where is not None and where_ir is None):
             return None
-        return TI(BoolType()), {"k": "quant", "q": q.quantifier, "var": q.var,
+        return TI(BoolType(), truth=truth), {"k": "quant", "q": q.quantifier, "var": q.var,
                                 "index": q.index_var, "coll": coll_ir, "where": where_ir,
                                 "body": body_ir}
 
 
-def _after(guard: ast.Pos | None, effect: ast.Pos | None) -> bool:
-    """Whether a guard at ``guard`` runs after the effect at ``effect`` (unknown: yes)."""
-    if guard is None or effect is None:
-        return True
-    return (guard.line, guard.column) > (effect.line, effect.column)
+def _key(d: Any) -> str:
+    """A hashable, exact text of an AST dump, to compare expressions structurally."""
+    return json.dumps(d, sort_keys=True)
+
+
+def _tighter(value: float, bound: float, side: str) -> bool:
+    """Is a guard's bound ``value`` at least as strict as the declared ``bound``?"""
+    return value <= bound if side == "hi" else value >= bound
+
+
+def _decided(c: ast.Compare, a: Interval, b: Interval) -> bool | None:
+    """The comparison's value when the intervals, or its linear form, fix it."""
+    diff = _linear_difference(c.left, c.right)
+    if diff is not None:  # the same terms on both sides: `x <= x + 1` compares constants
+        a = b = Interval.point(0.0)
+        b = Interval.point(diff)
+    op = c.op
+    if op in ("<", "<="):
+        a, b, op = b, a, ">" if op == "<" else ">="
+    if op == ">":
+        return True if a.lo > b.hi else False if a.hi <= b.lo else None
+    if op == ">=":
+        return True if a.lo >= b.hi else False if a.hi < b.lo else None
+    if a.is_point and b.is_point and a.lo == b.lo:
+        return op == "=="
+    if a.hi < b.lo or b.hi < a.lo:
+        return op == "!="
+    return None
+
+
+def _linear(e: Any) -> tuple[dict[str, float], float] | None:
+    """``e`` as a sum of coefficient * term plus a constant, where it is one."""
+    if isinstance(e, ast.Num):
+        return {}, float(e.value)
+    if isinstance(e, ast.Path):
+        return {_key(dump(e)): 1.0}, 0.0
+    if isinstance(e, ast.Unary) and e.op == "-":
+        inner = _linear(e.operand)
+        if inner is None:
+            return None
+        return {k: -v for k, v in inner[0].items()}, -inner[1]
+    if isinstance(e, ast.Binary) and e.op in ("+", "-", "*"):
+        left, right = _linear(e.left), _linear(e.right)
+        if left is None or right is None:
+            return None
+        if e.op == "*":
+            if not left[0]:
+                left, right = right, left
+            if right[0]:
+                return None  # a product of two terms is not linear
+            k = right[1]
+            return {t: v * k for t, v in left[0].items()}, left[1] * k
+        sign = 1.0 if e.op == "+" else -1.0
+        terms = dict(left[0])
+        for t, v in right[0].items():
+            terms[t] = terms.get(t, 0.0) + sign * v
+        return terms, left[1] + sign * right[1]
+    return None
+
+
+def _linear_difference(left: Any, right: Any) -> float | None:
+    """``right - left`` when every term cancels and only a constant is left."""
+    if not isinstance(left, (ast.Path, ast.Binary, ast.Unary)) and not isinstance(
+            right, (ast.Path, ast.Binary, ast.Unary)):
+        return None
+    a, b = _linear(left), _linear(right)
+    if a is None or b is None or not (a[0] or b[0]):
+        return None
+    terms = dict(b[0])
+    for t, v in a[0].items():
+        terms[t] = terms.get(t, 0.0) - v
+    if any(v != 0 for v in terms.values()):
+        return None
+    diff = b[1] - a[1]
+    return diff if math.isfinite(diff) else None
 
 
 def _effect_exprs(e: Any) -> list[Any]:

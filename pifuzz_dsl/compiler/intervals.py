@@ -4,6 +4,16 @@ Every numeric expression of a spec gets an interval that contains every value it
 take, given the declared bounds of state variables, parameter domains and helper return
 types. Open endpoints of a float parameter (``(0.0, 1.0]``) are widened to closed ones:
 that only makes the analysis more conservative.
+
+Why the bounds are sound although the runtime rounds: each endpoint is computed with the
+very operation the runtime performs (Python ``+ - * /`` on the same kinds of numbers), and
+those operations, rounding included, are monotone in each argument on the regions used
+here. So a value computed at run time from inputs inside the intervals lies inside the
+interval computed from their endpoints. That only holds if the compiler computes what the
+runtime computes: ints stay Python ints (exact, as at run time, never floats that round
+beyond 2**53), and ``a / c`` divides by the endpoints of ``c`` (never ``a * (1/c)``, which
+rounds twice). An endpoint that is not finite means the expression can overflow; the
+checker rejects it (``finite``).
 """
 
 from __future__ import annotations
@@ -43,9 +53,10 @@ class Interval:
         return self.lo <= 0 <= self.hi
 
     def div(self, o: Interval) -> Interval:
-        """``self / o``; the caller has checked that ``o`` does not contain zero."""
-        inv = Interval(1.0 / o.hi, 1.0 / o.lo)
-        return (self * inv).as_float()
+        """``self / o``; the caller has checked that ``o`` does not contain zero, so the
+        quotient is monotone in each argument and its extremes lie at the corners."""
+        qs = [a / b for a in (self.lo, self.hi) for b in (o.lo, o.hi)]
+        return Interval(min(qs), max(qs), False)
 
     def as_float(self) -> Interval:
         return Interval(self.lo, self.hi, False)
@@ -60,6 +71,10 @@ class Interval:
             return -self
         return Interval(0, max(-self.lo, self.hi), self.is_int)
 
+    @property
+    def finite(self) -> bool:
+        return _isfinite(self.lo) and _isfinite(self.hi)
+
     def within(self, o: Interval) -> bool:
         return o.lo <= self.lo and self.hi <= o.hi
 
@@ -72,13 +87,16 @@ class Interval:
 
 
 def _mul(a: float, b: float) -> float:
-    # 0 * inf is 0 here: a zero factor pins the product whatever the other bound is.
-    if a == 0 or b == 0:
-        return 0.0
     return a * b
 
 
+def _isfinite(v: float) -> bool:
+    return isinstance(v, int) or math.isfinite(v)  # an int is exact, however large
+
+
 def _fmt(v: float) -> str:
+    if isinstance(v, int):
+        return str(v) if abs(v) < 10**15 else f"{v:.6e}"
     if math.isfinite(v) and float(v).is_integer():
         return str(int(v))
     return f"{v:.6g}"

@@ -7,7 +7,7 @@ large, one direction only, something declared and never used).
 
 from __future__ import annotations
 
-from pifuzz_dsl.compiler.checker import OpInfo
+from pifuzz_dsl.compiler.checker import OpInfo, affects
 from pifuzz_dsl.language import ast
 from pifuzz_dsl.language.diagnostics import DiagnosticBag
 
@@ -25,6 +25,13 @@ def lint_ops(infos: list[OpInfo], harder: list[ast.HarderItem], domain_pos: ast.
             bag.warning("RLX501", f"unrelax `{op.name}` has no `require` guard: nothing keeps "
                         "it from creating an unavoidable failure", op.name_pos,
                         help="add a guard, e.g. a safe distance to the agent")
+        elif op.direction == "unrelax" and not any(_safety_guard(info, reads, always)
+                                                   for _, reads, always in info.guard_reads):
+            bag.warning("RLX501", f"unrelax `{op.name}` has no guard on what it changes: its "
+                        "`require`s read nothing the operation changes or uses, or cannot "
+                        "fail, so they keep nothing unavoidable out", op.name_pos,
+                        help="guard the changed values, e.g. a safe distance from the agent "
+                        "to what is added or moved")
         _partial_guards(info, bag)
         _unused(info, bag)
     dirs = {i.decl.direction for i in infos}
@@ -41,6 +48,17 @@ def lint_ops(infos: list[OpInfo], harder: list[ast.HarderItem], domain_pos: ast.
         if key not in changed:
             bag.warning("RLX703", f"no operation changes `{key}`", h.pos,
                         help="remove the entry, or add an operation that changes it")
+
+
+def _safety_guard(info: OpInfo, reads: frozenset[str], always: bool) -> bool:
+    """A guard that can keep an unrelax's failures avoidable: it can fail, and it reads a
+    value the operation changes, or one the effects compute the change from (a parameter,
+    the agent's position)."""
+    if always:
+        return False
+    used = {r for e in info.effects for r in e.reads}
+    written = {e.key for e in info.effects}
+    return any(r in used or any(affects(w, r) for w in written) for r in reads)
 
 
 def _partial_guards(info: OpInfo, bag: DiagnosticBag) -> None:

@@ -116,7 +116,9 @@ def _div(a: float, b: float) -> float:
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else hi if x > hi else x
+    """``min(max(x, lo), hi)``, the rule the compiler's intervals use, also when
+    ``lo > hi`` (then the result is ``hi``)."""
+    return min(max(x, lo), hi)
 
 
 def _expr(ir: dict[str, Any]) -> _Fn:
@@ -164,13 +166,22 @@ def _expr(ir: dict[str, Any]) -> _Fn:
         return lambda v, loc: fn(a(v, loc), b(v, loc))
     if k == "helper":
         name, args = ir["name"], [_expr(x) for x in ir["args"]]
+        # the compiler proved the arguments inside the declared domains; the adapter's
+        # answer is checked against its declared return type (a proof relies on it)
+        arg_checks = [_checker(c, f"argument {i + 1} of {name}")
+                      for i, c in enumerate(ir.get("checks", []))]
+        ret_check = _checker(ir["returns"], f"{name}'s result") if "returns" in ir else None
 
         def helper(v: View, loc: dict[str, Any]) -> Any:
             try:
                 fn = loc["@helpers"][name]
             except KeyError:
                 raise IRError(f"the adapter provides no helper {name!r}") from None
-            return fn(v, *[f(v, loc) for f in args])
+            values = [f(v, loc) for f in args]
+            for i, chk in enumerate(arg_checks):
+                values[i] = chk(values[i])
+            out = fn(v, *values)
+            return ret_check(out) if ret_check is not None else out
 
         return helper
     if k == "builtin":
@@ -214,7 +225,12 @@ def _expr(ir: dict[str, Any]) -> _Fn:
 def _checker(check: dict[str, Any], what: str) -> Callable[[Any], Any]:
     """A function that validates (and normalises) a value written to a declared variable."""
     if check["type"] == "bool":
-        return lambda x: bool(x)
+        def boolean(x: Any) -> bool:
+            if not isinstance(x, (bool, np.bool_)):
+                raise _Reject("bounds", f"{what} = {x!r} is not a bool")
+            return bool(x)
+
+        return boolean
     lo, hi = check["lo"], check["hi"]
     is_int = check["type"] == "int"
 
@@ -223,6 +239,8 @@ def _checker(check: dict[str, Any], what: str) -> Callable[[Any], Any]:
             if isinstance(x, float):
                 if not x.is_integer():
                     raise _Reject("bounds", f"{what} = {x} is not an integer")
+                x = int(x)
+            elif not isinstance(x, int) or isinstance(x, bool):
                 x = int(x)
         else:
             x = float(x)
@@ -301,13 +319,31 @@ def _sampler(dist: dict[str, Any]) -> Callable[[np.random.Generator], Any]:
     if lo == hi:
         return lambda rng: lo
 
+    first = math.nextafter(lo, math.inf) if lo_open else lo
+    last = math.nextafter(hi, -math.inf) if hi_open else hi
+    if first > last:
+        def empty(rng: np.random.Generator) -> float:
+            raise _Reject("bounds", f"the parameter domain holds no number ({lo}, {hi})")
+
+        return empty
+    width = hi - lo
+    if not math.isfinite(width):
+        def wide(rng: np.random.Generator) -> float:
+            u = float(rng.random())
+            return min(max(lo * (1.0 - u) + hi * u, first), last)
+
+        return wide
+
     def sample(rng: np.random.Generator) -> float:
-        while True:
+        # a rejected draw lands on an open end, which needs u within one rounding step of
+        # 0 or 1; after a few, the nearest number inside is taken, so sampling always ends
+        for _ in range(64):
             u = float(rng.random())  # [0, 1)
-            x = hi - (hi - lo) * u if lo_open and not hi_open else lo + (hi - lo) * u
+            x = hi - width * u if lo_open and not hi_open else lo + width * u
             if (lo_open and x <= lo) or (hi_open and x >= hi):
                 continue
             return x
+        return min(max(x, first), last)
 
     return sample
 

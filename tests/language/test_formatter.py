@@ -103,7 +103,7 @@ def test_compact_spec_is_reformatted_and_keeps_trailing_comments() -> None:
     assert lines[0] == ("domain lunar_lander  # a compact, hand-written layout that "
                         "`pifuzz fmt` rewrites")
     assert "  for t in terrain: t.height += d  # every point" in lines
-    assert "  require all t in terrain: t.height <= lander.y - 2.0" in lines
+    assert "  require all t in terrain: t.height <= min(lander.y - 2.0, 13.3)" in lines
     assert 'relax lower "lower the \\"whole\\" surface" {' in lines
     # the own-line comment stays right before the declaration that followed it
     i = lines.index("# descriptions may hold escaped quotes")
