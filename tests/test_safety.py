@@ -2,9 +2,9 @@
 path in a spec makes pifuzz write outside --out.
 
 The static part reads every source file of the package and the adapters: code execution
-primitives must not appear at all, and each module import or unpickling call must sit in
-one of the documented places (the adapter and schema allow-lists, the user's explicit
-``--policy module:callable``, allow-listed SB3 classes, and ``--trust-pickle``).
+primitives must not appear at all, and every way of importing code sits in the one gate of
+the trust rule (``pifuzz_dsl/trust.py``, docs/security.md), apart from the allow-listed
+SB3 classes and ``--trust-pickle``.
 """
 
 from __future__ import annotations
@@ -24,11 +24,15 @@ FORBIDDEN_CALLS = {"eval", "exec", "compile", "__import__"}
 FORBIDDEN_ATTRS = {("pickle", "load"), ("pickle", "loads"), ("cloudpickle", "load"),
                    ("cloudpickle", "loads"), ("marshal", "loads"), ("dill", "load")}
 IMPORT_MODULE_ALLOWED = {
-    "pifuzz_dsl/engine/loading.py": "instantiate_adapter",  # after the prefix allow-list
-    "pifuzz_dsl/compiler/binding.py": "_schema_module|lookup_schema",  # allow-listed
-    "pifuzz_dsl/policies/callables.py": "_import",  # the user's explicit --policy mod:fn
+    "pifuzz_dsl/trust.py": "import_resolved",  # the trust rule's one gate
     "pifuzz_dsl/policies/sb3_zip.py": "_policy_class|_policy_kwargs",  # allow-listed classes
 }
+IMPORT_PRIMITIVES = {"spec_from_file_location", "find_spec", "module_from_spec", "exec_module",
+                     "SourceFileLoader", "source_to_code", "run_path", "run_module",
+                     "load_module"}
+"""Other ways to run a module's code (by the called attribute's name): only the trust gate
+may use them. (``PathFinder.find_spec`` only reads folders, so it may be used anywhere.)"""
+GATE = ("pifuzz_dsl/trust.py", {"import_resolved", "_module_file", "get_code"})
 TRUSTED_LOAD = ("pifuzz_dsl/policies/sb3_zip.py", "_load_trusted")  # only with --trust-pickle
 
 
@@ -52,6 +56,17 @@ def calls(tree: ast.AST) -> list[tuple[str, ast.Call, str]]:
     return found
 
 
+def dotted(call: ast.Call) -> str:
+    """The whole dotted name a call goes through (``importlib.util.find_spec``)."""
+    parts: list[str] = []
+    node: ast.AST = call.func
+    while isinstance(node, ast.Attribute):
+        parts.append(node.attr)
+        node = node.value
+    parts.append(node.id if isinstance(node, ast.Name) else "?")
+    return ".".join(reversed(parts))
+
+
 def test_no_code_execution_primitives_outside_documented_places() -> None:
     assert len(SOURCES) > 30
     problems = []
@@ -63,6 +78,9 @@ def test_no_code_execution_primitives_outside_documented_places() -> None:
                 problems.append(f"{where}: {name}()")
             if tuple(name.split(".", 1)) in FORBIDDEN_ATTRS:
                 problems.append(f"{where}: {name}()")
+            if name.rsplit(".", 1)[-1] in IMPORT_PRIMITIVES and not dotted(call).endswith(
+                    "PathFinder.find_spec") and (rel != GATE[0] or func not in GATE[1]):
+                problems.append(f"{where}: {name}() outside the trust gate")
             if name == "importlib.import_module":
                 allowed = IMPORT_MODULE_ALLOWED.get(rel)
                 if allowed is None or func not in allowed.split("|"):

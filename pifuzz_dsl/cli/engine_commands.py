@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import signal
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from rich.console import Console
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table
 
-from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
+from pifuzz_dsl import trust
 from pifuzz_dsl.engine.campaign import (
     Campaign,
     CampaignError,
@@ -28,15 +30,27 @@ from pifuzz_dsl.engine.executors import (
     import_ray,
 )
 from pifuzz_dsl.engine.loading import (
+    LoadedSpec,
     LoadError,
     SpecContextFactory,
-    instantiate_adapter,
+    campaign_trust,
+    load_adapter,
     load_spec_or_ir,
+    recorded_source,
+    spec_policy,
+    trust_record,
 )
 from pifuzz_dsl.engine.oracles import ORACLE_NAMES
 from pifuzz_dsl.engine.preflight import CHECKS, run_preflight
-from pifuzz_dsl.engine.resume import check_resume_inputs, plan_resume
-from pifuzz_dsl.engine.store import CampaignStore, StoreError
+from pifuzz_dsl.engine.resume import (
+    check_records,
+    check_resume_inputs,
+    lock_for_resume,
+    plan_resume,
+    read_campaign_meta,
+    remember_limits,
+)
+from pifuzz_dsl.engine.store import CampaignLock, CampaignStore, StoreError
 from pifuzz_dsl.policies import POLICY_HELP, TRUST_PICKLE_HELP, PolicyLoadError, load_policy
 from pifuzz_dsl.policies.base import PolicyCallError
 
@@ -51,21 +65,33 @@ class _StopNow(BaseException):
 
 
 def fail(message: str) -> typer.Exit:
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    # Escaped: messages quote paths and settings such as `[tool.pifuzz]`, not markup.
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
     return typer.Exit(2)
 
 
-def _resolve_policy(explicit: str | None, compiled: Any, spec_path: str) -> str:
+def _out_problem(out: Path) -> str | None:
+    """Why ``--out`` cannot become the campaign folder, found before any work is done."""
+    if out.exists() and not out.is_dir():
+        return f"--out {out}: exists and is not a folder; name a new or empty folder"
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                return f"--out {out}: {parent} is a file, not a folder"
+            break
+    return None
+
+
+def _choose_policy(
+    explicit: str | None, loaded: LoadedSpec, spec_path: str
+) -> tuple[str, trust.Trust]:
+    """The policy source and who named it: --policy (trusted as named) or the spec's."""
     if explicit:
-        return explicit
-    if not compiled.policy:
+        return explicit, trust.Trust()
+    named = spec_policy(loaded)
+    if named is None:
         raise LoadError(f"{spec_path}: the spec names no default policy; pass --policy PATH")
-    candidate = Path(compiled.policy)
-    if not candidate.is_absolute() and not candidate.exists():
-        beside = Path(spec_path).resolve().parent / candidate
-        if beside.exists():
-            return str(beside)
-    return str(candidate)
+    return named
 
 
 def _progress_table(p: Progress, limit: str) -> Table:
@@ -179,7 +205,18 @@ def fuzz(
         list[str] | None,
         typer.Option(
             "--allow-adapter-module",
-            help="Also allow adapters from modules with this prefix (importing runs that module).",
+            metavar="PREFIX",
+            help="Also import adapters from modules under this prefix (importing runs the "
+            "module's code; see docs/security.md). Repeatable.",
+        ),
+    ] = None,
+    allow_policy_module: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--allow-policy-module",
+            metavar="PREFIX",
+            help="Also import a spec's pkg.module:callable policy from modules under this "
+            "prefix (importing runs the module's code; see docs/security.md). Repeatable.",
         ),
     ] = None,
     workers: Annotated[
@@ -223,6 +260,14 @@ def fuzz(
     judged, keeping every record; a second Ctrl-C stops at once and drops that state).
     Without either limit it runs until interrupted. The folder --out receives campaign.json,
     spec.ir.json, pool.jsonl, bugs.jsonl and summary.json, written as they are found.
+
+    What runs as code: a stable-baselines3 zip is read as weights only, unless
+    --trust-pickle, which unpickles it and so runs any code stored in the file. Python
+    code is imported only from pifuzz's own packages, from what you name here (--policy,
+    --allow-adapter-module, --allow-policy-module, or [tool.pifuzz] in the project's
+    pyproject.toml), and from .py files inside the spec's own folder that the spec names
+    by a relative path; code a campaign folder names (--resume) must also have its
+    recorded sha256. Anything else is refused with exit 2. See docs/security.md.
     """
     import torch
 
@@ -258,30 +303,63 @@ def fuzz(
             raise fail(str(err)) from None
     if alpha is not None and not 0.0 < alpha < 1.0:
         raise fail("--alpha must lie strictly between 0 and 1")
-    allowed = DEFAULT_ALLOWED_PREFIXES + tuple(allow_adapter_module or ())
-    records = None
+    if resume is None and out is not None and (problem := _out_problem(out)) is not None:
+        raise fail(problem)
+    # The user's own grants for this run; a campaign's recorded allow-lists grant nothing.
+    allowed = tuple(allow_adapter_module or ())
+    policy_allowed = tuple(allow_policy_module or ())
     try:
+        for flag, given in (("--allow-adapter-module", allowed),
+                            ("--allow-policy-module", policy_allowed)):
+            for prefix in given:
+                trust.normalize_prefix(prefix, flag)
+    except trust.TrustError as err:
+        raise fail(str(err)) from None
+    records = None
+    lock: CampaignLock | None = None
+    try:
+        expected_sha: str | None = None
         if resume is not None:
-            plan = plan_resume(resume, spec, None)
+            lock = lock_for_resume(resume)  # first: a second writer learns the holder's pid
+            # The policy campaign.json names is checked (trust rule, sha256) before any
+            # spec, adapter or policy is imported or loaded.
+            meta = read_campaign_meta(resume)
+            gate = campaign_trust(resume, meta, adapter_prefixes=allowed,
+                                  policy_prefixes=policy_allowed, flags="fuzz")
+            recorded_sha = meta["policy"].get("sha256")
+            expected_sha = recorded_sha if isinstance(recorded_sha, str) else None
+            if policy is None:
+                policy_source = str(meta["policy"]["source"])
+                policy_gate = replace(gate, named_by=f"{gate.named_by} (policy.source)")
+                trust.check_policy_source(policy_source, expected_sha, policy_gate)
+            else:
+                policy_source, policy_gate = policy, trust.Trust()
+            plan = plan_resume(resume, spec, allowed)
             recorded = plan.meta["options"]
-            allowed += tuple(recorded.get("allowed_adapter_modules") or ())
             if alpha is None:
                 alpha = recorded.get("alpha")
             loaded, spec_name, out = plan.loaded, plan.spec_source, resume
         else:
             assert spec is not None and out is not None
-            loaded, spec_name = load_spec_or_ir(spec, allowed), str(spec)
+            loaded = load_spec_or_ir(spec, allowed, policy_prefixes=policy_allowed)
+            spec_name = str(spec)
+            policy_source, policy_gate = _choose_policy(policy, loaded, spec_name)
         compiled = loaded.compiled
-        adapter = instantiate_adapter(compiled.adapter, compiled.adapter_kwargs, allowed)
-        if resume is not None and policy is None:
-            policy_source = str(plan.meta["policy"]["source"])
-        else:
-            policy_source = _resolve_policy(policy, compiled, spec_name)
+        adapter_gate = loaded.gate or trust.trust_of(allowed)
+        adapter, adapter_code = load_adapter(
+            compiled.adapter, compiled.adapter_kwargs, adapter_gate
+        )
+        policy_code = None
+        if trust.is_code_source(policy_source) and not Path(policy_source).is_file():
+            policy_code = trust.resolve(policy_source, "policy", policy_gate, expected_sha)
+            expected_sha = policy_code.sha256 or expected_sha
         loaded_policy = load_policy(
             policy_source,
             adapter.observation_space,
             adapter.action_space,
             trust_pickle=trust_pickle,
+            gate=policy_gate,
+            expected_sha256=expected_sha,
         )
         oracles = resolve_oracles(oracle.split(",") if oracle else None, adapter)
         if resume is not None:
@@ -312,19 +390,37 @@ def fuzz(
                 hint = "skip a check with --skip-check NAME, or all with --no-preflight"
                 raise CampaignError("; ".join(p.render() for p in problems) + f" ({hint})")
         if resume is not None:
-            store, records = CampaignStore.reopen(resume)
+            check_records(resume, plan.meta, compiled)
+            store, records = CampaignStore.reopen(resume, lock)
+            notes = [*records["notes"], *remember_limits(
+                resume, plan.meta, options, records, pool_size, time_limit)]
+            for note in notes:
+                err_console.print(f"note: {escape(note)}", highlight=False, soft_wrap=True)
         else:
-            meta = campaign_metadata(compiled, options, loaded_policy, spec_name, policy_source)
-            meta["options"]["allowed_adapter_modules"] = list(allow_adapter_module or ())
+            meta = campaign_metadata(compiled, options, loaded_policy, spec_name,
+                                     recorded_source(policy_source, policy_code))
+            # Informational: a replay or resume is granted only what its own run allows.
+            meta["options"]["allowed_adapter_modules"] = list(allowed)
+            meta["options"]["allowed_policy_modules"] = list(policy_allowed)
+            meta["trust"] = trust_record(loaded, adapter_code)
             store = CampaignStore.create(out, meta, loaded.ir)
-    except (LoadError, PolicyLoadError, PolicyCallError, CampaignError, StoreError) as err:
+    except (LoadError, PolicyLoadError, PolicyCallError, CampaignError, StoreError,
+            trust.TrustError) as err:
+        if lock is not None:
+            lock.release()
         raise fail(str(err)) from None
 
     executor = None
     if executor_name != "serial":
         if Path(policy_source).exists():  # workers (Ray's too) may run in another folder
             policy_source = str(Path(policy_source).resolve())
-        factory = SpecContextFactory(loaded.ir, allowed, policy_source, trust_pickle, options)
+        pinned = tuple((c.file, c.sha256) for c in (adapter_code, policy_code)
+                       if c is not None and c.file and c.sha256)
+        factory = SpecContextFactory(
+            loaded.ir, allowed, policy_source, trust_pickle, options,
+            adapter_gate=adapter_gate, policy_gate=policy_gate,
+            policy_sha256=getattr(loaded_policy, "sha256", None), pinned=pinned,
+        )
         try:
             if executor_name == "ray":
                 executor = RayExecutor(factory, options.oracles, workers, address)

@@ -131,3 +131,64 @@ def _nearest(name: str) -> str | None:
 
     match = difflib.get_close_matches(name, list(RULES), n=1)
     return match[0] if match else None
+
+
+class SettingsError(ValueError):
+    """A settings table from outside the compiler (an IR, a campaign record) holds a value
+    its rule refuses; ``str(err)`` names the field, the value and the allowed range."""
+
+    def __init__(self, name: str, message: str) -> None:
+        super().__init__(message)
+        self.name = name
+
+
+def settings_from_values(values: object) -> Settings:
+    """Check a settings table read from JSON with the same rules as a spec's `fuzz` block.
+
+    The compiler checks a spec's settings as it reads them (``check_settings``); an IR is
+    a JSON file anyone can edit (and re-hash), so its table is checked again here before
+    any value reaches the fuzzer: types (a JSON ``true`` is not an integer, ``2.5`` is not
+    one either), ranges, choices and unknown names, each refused with its field named."""
+    if not isinstance(values, dict):
+        raise SettingsError("settings", "`settings` must be a JSON object of named values")
+    checked: dict[str, object] = {}
+    for name, value in values.items():
+        rule = RULES.get(str(name))
+        if rule is None:
+            near = _nearest(str(name))
+            hint = f" (did you mean `{near}`?)" if near else f"; settings are: {', '.join(RULES)}"
+            raise SettingsError(str(name), f"unknown setting `{name}`{hint}")
+        checked[name] = _checked_json_value(name, value, rule)
+    return Settings(**checked)
+
+
+def _checked_json_value(name: str, value: object, rule: _Rule) -> object:
+    if name == "max_steps" and value is None:
+        return None  # the adapter's horizon
+    if rule.kind == "choice":
+        if value not in rule.choices:
+            raise SettingsError(name, f"`{name}` = {value!r} must be one of "
+                                f"{', '.join(rule.choices)} ({rule.doc})")
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SettingsError(name, f"`{name}` = {value!r} is not a number ({rule.doc})")
+    if rule.kind == "int" and not isinstance(value, int):
+        raise SettingsError(name, f"`{name}` = {value!r} must be an integer ({rule.doc})")
+    if value != value or value in (float("inf"), float("-inf")):
+        raise SettingsError(name, f"`{name}` = {value!r} is not a finite number ({rule.doc})")
+    if rule.kind == "open_prob":
+        if not rule.lo < value < rule.hi:
+            raise SettingsError(name, f"`{name}` = {value!r} is out of range "
+                                f"({rule.lo:g}, {rule.hi:g}) ({rule.doc})")
+        return float(value)
+    if not rule.lo <= value <= rule.hi:
+        raise SettingsError(name, f"`{name}` = {value!r} is out of range "
+                            f"[{_bound(rule.lo)}, {_bound(rule.hi)}] ({rule.doc})")
+    return int(value) if rule.kind == "int" else float(value)
+
+
+def _bound(x: float) -> str:
+    """``10,000,000`` rather than ``1e+07``: a stated maximum should read as one."""
+    if x == float("inf"):
+        return "∞"
+    return f"{int(x):,}" if float(x).is_integer() else f"{x:g}"

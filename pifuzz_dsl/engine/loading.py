@@ -2,57 +2,196 @@
 
 Every failure here is a user's mistake or a bad file, so every failure is a
 ``LoadError`` with a one-line message; the CLI prints it and exits with status 2.
-The adapter class is imported only from a module path that looks like a dotted name
-and starts with an allowed prefix (``envs.`` unless the user allows more): a spec is
-data and cannot make pifuzz import arbitrary code.
+
+Two rules hold for everything read here. Inputs are read only if they are regular files
+under a size limit (`pifuzz_dsl.inputs`: a FIFO or ``/dev/zero`` is refused, never read).
+And every import of code an input names -- the adapter, a ``module:callable`` policy --
+goes through the trust rule (`pifuzz_dsl.trust`, docs/security.md): a spec, an IR or a
+campaign folder is data and cannot make pifuzz import code on its own say-so. For a
+campaign folder the policy is checked (its sha256 against the record) before anything
+is imported at all.
 """
 
 from __future__ import annotations
 
-import importlib
 import json
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES, split_target
+from pifuzz_dsl import trust
+from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
 from pifuzz_dsl.engine.adapter import EnvAdapter
-from pifuzz_dsl.engine.store import CAMPAIGN_FILE, IR_FILE, StoreError
+from pifuzz_dsl.engine.store import CAMPAIGN_FILE, IR_FILE
+from pifuzz_dsl.inputs import InputFileError, read_input_file
+
+MAX_SPEC_BYTES = 4 * 1024 * 1024
+"""A `.relax` spec larger than this is refused (the shipped ones are a few KiB)."""
+MAX_IR_BYTES = 64 * 1024 * 1024
+"""A compiled IR or a campaign's IR copy larger than this is refused."""
+MAX_CAMPAIGN_BYTES = 16 * 1024 * 1024
+"""``campaign.json`` larger than this is refused."""
 
 
 class LoadError(Exception):
     """Something the user named cannot be loaded; the message says what and where."""
 
 
-def _allowed(module: str, prefixes: tuple[str, ...]) -> bool:
-    return any(module == p.rstrip(".") or module.startswith(p) for p in prefixes)
-
-
-def instantiate_adapter(
-    target: str,
-    kwargs: dict[str, Any] | None = None,
-    allowed_prefixes: tuple[str, ...] = DEFAULT_ALLOWED_PREFIXES,
-) -> EnvAdapter:
-    parts = split_target(target)
-    if parts is None:
-        raise LoadError(f"adapter {target!r} is not of the form 'package.module:ClassName'")
-    module_name, class_name = parts
-    if not _allowed(module_name, allowed_prefixes):
-        raise LoadError(
-            f"adapter module {module_name!r} is not in the allowed prefixes "
-            f"({', '.join(allowed_prefixes)}); pass --allow-adapter-module to trust it"
-        )
+def read_input(path: str | Path, what: str, limit: int) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes, or a `LoadError`."""
     try:
-        module = importlib.import_module(module_name)
-    except ImportError as err:
-        raise LoadError(f"cannot import adapter module {module_name!r}: {err}") from None
-    cls = getattr(module, class_name, None)
+        return read_input_file(path, what=what, max_bytes=limit)
+    except InputFileError as err:
+        raise LoadError(str(err)) from None
+
+
+def _json_object(data: bytes, where: str, what: str) -> dict[str, Any]:
+    try:
+        value = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+        raise LoadError(f"{where}: cannot read {what}: {err}") from None
+    if not isinstance(value, dict):
+        raise LoadError(f"{where}: {what} must be a JSON object")
+    return value
+
+
+def check_ir_settings(ir: dict[str, Any], where: str) -> None:
+    """Refuse an IR whose settings break their rules (a negative ``phi_seeds``, a
+    probability above 1, a string for a number), naming the field: the IR's hash is a
+    checksum anyone can recompute, so its values are checked like a spec's."""
+    from pifuzz_dsl.compiler.settings import SettingsError, settings_from_values
+
+    try:
+        settings_from_values(ir.get("settings", {}))
+    except SettingsError as err:
+        raise LoadError(f"{where}: settings.{err.name}: {err}") from None
+
+
+def _decl_site(spec_file: Path, kind: str) -> str:
+    """``file:line:col`` of the spec's `adapter`/`policy` declaration, or the file."""
+    if spec_file.suffix != ".relax":
+        return f"{spec_file} (field `{kind}`)"
+    try:
+        from pifuzz_dsl.language import ast
+        from pifuzz_dsl.language.parser import parse_source
+
+        text = read_input(spec_file, "spec", MAX_SPEC_BYTES).decode("utf-8", "replace")
+        spec, _ = parse_source(text, str(spec_file))
+    except Exception:  # the location is a courtesy; the message stands without it
+        return str(spec_file)
+    wanted = ast.PolicyDecl if kind == "policy" else ast.AdapterDecl
+    for item in spec.items if spec is not None else []:
+        if isinstance(item, wanted) and item.pos is not None:
+            return f"{spec_file}:{item.pos.line}:{item.pos.column}"
+    return str(spec_file)
+
+
+def spec_trust(
+    path: Path,
+    ir: dict[str, Any] | None = None,
+    *,
+    adapter_prefixes: tuple[str, ...] = (),
+    policy_prefixes: tuple[str, ...] = (),
+    flags: trust.Flags = "fuzz",
+) -> trust.Trust:
+    """The trust context of a spec the user runs: rule (c) allows files in its folder.
+
+    For a compiled IR that folder is the one of the spec it was compiled from, when that
+    spec is still where the IR says, with the IR's recorded sha256 (so an IR in
+    ``build/`` finds the adapter kept beside its spec); otherwise the IR's own folder."""
+    spec_file = path.resolve()
+    if ir is not None:
+        source = ir.get("source")
+        recorded = source.get("file") if isinstance(source, dict) else None
+        if isinstance(recorded, str) and recorded:
+            candidate = Path(recorded)
+            try:
+                data = read_input_file(candidate, what="spec", max_bytes=MAX_SPEC_BYTES)
+            except InputFileError:
+                data = None
+            if data is not None and trust.sha256_of(data) == ir.get("spec_sha256"):
+                spec_file = candidate.resolve()
+    return trust.Trust(
+        origin="spec",
+        named_by=str(path),
+        spec_root=str(spec_file.parent),
+        spec_file=str(spec_file),
+        adapter_prefixes=tuple(p for p in adapter_prefixes if p not in DEFAULT_ALLOWED_PREFIXES),
+        policy_prefixes=tuple(policy_prefixes),
+        flags=flags,
+    )
+
+
+def campaign_trust(
+    root: Path,
+    meta: dict[str, Any],
+    *,
+    adapter_prefixes: tuple[str, ...] = (),
+    policy_prefixes: tuple[str, ...] = (),
+    flags: trust.Flags = "replay",
+) -> trust.Trust:
+    """The trust context of code a campaign folder names: the record's own allow-lists
+    grant nothing; a spec-local file must lie beside the spec the record names (still on
+    disk, declaring it) and have the recorded sha256; nothing in the folder itself."""
+    rec = meta.get("trust") if isinstance(meta.get("trust"), dict) else {}
+    spec_file = rec.get("spec_file")
+    spec_root: str | None = None
+    if isinstance(spec_file, str) and os.path.isabs(spec_file) and os.path.isfile(spec_file):
+        spec_root = str(Path(spec_file).resolve().parent)
+    else:
+        spec_file = None
+    recorded: list[tuple[str, str]] = []
+    adapter = rec.get("adapter")
+    if isinstance(adapter, dict) and isinstance(adapter.get("target"), str) \
+            and isinstance(adapter.get("sha256"), str):
+        recorded.append((adapter["target"], adapter["sha256"]))
+    return trust.Trust(
+        origin="record",
+        named_by=str(root / CAMPAIGN_FILE),
+        spec_root=spec_root,
+        spec_file=spec_file,
+        campaign_root=str(root.resolve()),
+        adapter_prefixes=tuple(p for p in adapter_prefixes if p not in DEFAULT_ALLOWED_PREFIXES),
+        policy_prefixes=tuple(policy_prefixes),
+        recorded=tuple(recorded),
+        flags=flags,
+    )
+
+
+def load_adapter(
+    target: str | None, kwargs: dict[str, Any] | None, gate: trust.Trust
+) -> tuple[EnvAdapter, trust.Resolved]:
+    """Import the adapter class through the trust rule and build it."""
+    if not target:
+        raise LoadError(f"{gate.named_by}: the spec binds no adapter (`adapter \"pkg.mod:Class\"`)")
+    try:
+        module, resolved = trust.import_code(target, "adapter", gate)
+    except trust.TrustError as err:
+        raise LoadError(str(err)) from None
+    except Exception as err:  # whatever the adapter's module raises while importing
+        raise LoadError(
+            f"cannot import adapter module {target.rsplit(':', 1)[0]!r}: "
+            f"{type(err).__name__}: {err}"
+        ) from None
+    cls = getattr(module, resolved.attr, None)
     if not (isinstance(cls, type) and issubclass(cls, EnvAdapter)):
         raise LoadError(f"{target!r} is not an EnvAdapter class")
     try:
-        return cls(**(kwargs or {}))
+        return cls(**(kwargs or {})), resolved
     except TypeError as err:
         raise LoadError(f"adapter {target!r} rejects its keyword arguments: {err}") from None
+
+
+def instantiate_adapter(
+    target: str | None,
+    kwargs: dict[str, Any] | None = None,
+    allowed_prefixes: tuple[str, ...] = DEFAULT_ALLOWED_PREFIXES,
+) -> EnvAdapter:
+    """`load_adapter` for callers that hold only an allow-list of module prefixes (or a
+    `trust.TrustedPrefixes` carrying the spec's trust context)."""
+    gate = trust.trust_of(allowed_prefixes, named_by="the spec's adapter binding")
+    return load_adapter(target, kwargs, gate)[0]
 
 
 @dataclass
@@ -60,23 +199,50 @@ class LoadedSpec:
     compiled: Any
     ir: dict[str, Any]
     source: str
+    gate: trust.Trust | None = None
+    """The spec's trust context (rule (c): its folder); None for an already loaded IR."""
 
 
 def load_spec_or_ir(
-    path: str | Path, allowed_prefixes: tuple[str, ...] | None = None
+    path: str | Path,
+    allowed_prefixes: tuple[str, ...] | None = None,
+    *,
+    policy_prefixes: tuple[str, ...] = (),
 ) -> LoadedSpec:
-    """A `.relax` spec is compiled on the fly; a `.json` file is read as compiled IR."""
+    """A `.relax` spec is compiled on the fly; any other file is read as compiled IR.
+
+    Both must be regular files under a size limit; an IR's settings are checked with the
+    spec's rules; code the spec names is imported only under the trust rule, with the
+    spec's folder as its own (``allowed_prefixes``: the user's adapter module prefixes)."""
     from pifuzz_dsl.compiler import runtime
+    from pifuzz_dsl.compiler.compile import compile_bytes, display_name
 
     path = Path(path)
-    if not path.exists():
-        raise LoadError(f"{path}: no such file")
+    prefixes = tuple(allowed_prefixes or ())
     try:
-        if path.suffix == ".relax":
-            kwargs = {"allowed_prefixes": allowed_prefixes} if allowed_prefixes else {}
-            compiled = runtime.compile_file(path, **kwargs)
+        if path.name == IR_FILE and (path.parent / CAMPAIGN_FILE).is_file():
+            # A campaign's IR copy is a record, not a spec the user runs: the folder it
+            # sits in is data, and the adapter it names is checked as a record's.
+            ir = _json_object(read_input(path, "IR file", MAX_IR_BYTES), str(path), "IR")
+            check_ir_settings(ir, str(path))
+            meta = read_campaign(path.parent)
+            gate = replace(campaign_trust(path.parent, meta, adapter_prefixes=prefixes,
+                                          policy_prefixes=policy_prefixes, flags="fuzz"),
+                           named_by=f"{path} (adapter)")
+            compiled = runtime.load_ir(ir, allowed_prefixes=trust.TrustedPrefixes(gate))
+        elif path.suffix == ".relax":
+            data = read_input(path, "spec", MAX_SPEC_BYTES)
+            gate = spec_trust(path, adapter_prefixes=prefixes, policy_prefixes=policy_prefixes)
+            result = compile_bytes(data, display_name(path), trust.TrustedPrefixes(gate))
+            if result.ir is None:
+                raise runtime.CompileError(result.bag.sorted(), {result.file: result.text or ""})
+            compiled = runtime.load_ir(result.ir, reprove=False)
         else:
-            compiled = runtime.load_ir(path)
+            ir = _json_object(read_input(path, "IR file", MAX_IR_BYTES), str(path), "IR")
+            check_ir_settings(ir, str(path))
+            gate = spec_trust(path, ir, adapter_prefixes=prefixes,
+                              policy_prefixes=policy_prefixes)
+            compiled = runtime.load_ir(ir, allowed_prefixes=trust.TrustedPrefixes(gate))
     except runtime.CompileError as err:
         from pifuzz_dsl.language.diagnostics import render
 
@@ -86,9 +252,70 @@ def load_spec_or_ir(
         ) from None
     except runtime.IRError as err:
         raise LoadError(f"{path}: {err}") from None
+    except trust.TrustError as err:
+        raise LoadError(str(err)) from None
     except (OSError, ValueError) as err:
         raise LoadError(f"{path}: {err}") from None
-    return LoadedSpec(compiled, compiled.ir, str(path))
+    return LoadedSpec(compiled, compiled.ir, str(path), gate)
+
+
+def spec_policy(loaded: LoadedSpec) -> tuple[str, trust.Trust] | None:
+    """The policy a spec names, and the trust context to load it with; None if none.
+
+    Python code (``file.py:fn``, ``pkg.mod:fn``) resolves by rule (c) against the spec's
+    folder only, never the current folder; a model file (weights, no code) is looked for
+    in the current folder, then beside the spec, as before."""
+    compiled, gate = loaded.compiled, loaded.gate
+    if not compiled.policy:
+        return None
+    named = str(compiled.policy)
+    spec_file = Path(gate.spec_file) if gate and gate.spec_file else Path(loaded.source)
+    if trust.is_code_source(named) and not os.path.isfile(named):
+        assert gate is not None
+        return named, replace(gate, named_by=_decl_site(Path(loaded.source), "policy")
+                              if Path(loaded.source).suffix == ".relax" else
+                              f"{loaded.source} (field `policy`)")
+    candidate = Path(named)
+    if not candidate.is_absolute() and not candidate.exists():
+        beside = spec_file.parent / candidate
+        if beside.exists():
+            return str(beside), trust.Trust()
+        beside = Path(loaded.source).resolve().parent / candidate
+        if beside.exists():
+            return str(beside), trust.Trust()
+    return str(candidate), trust.Trust()
+
+
+def recorded_source(source: str, resolved: trust.Resolved | None) -> str:
+    """What ``campaign.json`` keeps as the policy's source: a spec-local file by its
+    absolute path, so that a replay from any folder finds it."""
+    if resolved is not None and resolved.rule == "spec-local" and resolved.file:
+        return f"{resolved.file}:{resolved.attr}"
+    return source
+
+
+def trust_record(loaded: LoadedSpec, adapter: trust.Resolved | None) -> dict[str, Any]:
+    """The ``trust`` section of ``campaign.json``: the spec the campaign ran (by absolute
+    path, for rule (c) at replay) and the adapter's code with its sha256."""
+    gate = loaded.gate
+    out: dict[str, Any] = {"spec_file": gate.spec_file if gate else None}
+    if adapter is not None and adapter.rule != "builtin":
+        out["adapter"] = adapter.record()
+        if adapter.sha256 is None and adapter.rule in ("allowed", "named"):
+            out["adapter"]["sha256"] = _module_sha(adapter.module)
+    return out
+
+
+def _module_sha(module: str) -> str | None:
+    import sys
+
+    path = getattr(sys.modules.get(module), "__file__", None)
+    if not path or not os.path.isfile(path):
+        return None
+    try:
+        return trust.sha256_of(read_input_file(path, what="module", max_bytes=trust.MAX_CODE_BYTES))
+    except InputFileError:
+        return None
 
 
 @dataclass
@@ -100,66 +327,117 @@ class OpenedCampaign:
     policy: Any
 
 
-def open_campaign(root: str | Path, *, trust_pickle: bool = False) -> OpenedCampaign:
-    """Everything needed to re-run a campaign's runs: its IR copy, adapter and policy."""
+def read_campaign(root: Path) -> dict[str, Any]:
+    """``campaign.json`` of ``root``, read as a regular file under a size limit."""
+    meta_path = root / CAMPAIGN_FILE
+    if not root.is_dir():
+        raise LoadError(f"{root}: no such campaign folder")
+    if not meta_path.exists():
+        raise LoadError(f"{root} holds no campaign (no {CAMPAIGN_FILE})")
+    meta = _json_object(read_input(meta_path, "campaign file", MAX_CAMPAIGN_BYTES),
+                        str(meta_path), "the campaign record")
+    if not isinstance(meta.get("policy"), dict) or not isinstance(
+            meta["policy"].get("source"), str):
+        raise LoadError(f"{meta_path}: names no policy (policy.source)")
+    return meta
+
+
+def open_campaign(
+    root: str | Path,
+    *,
+    trust_pickle: bool = False,
+    policy: str | None = None,
+    adapter_prefixes: tuple[str, ...] = (),
+    policy_prefixes: tuple[str, ...] = (),
+) -> OpenedCampaign:
+    """Everything needed to re-run a campaign's runs: its IR copy, adapter and policy.
+
+    The folder is data: the policy ``campaign.json`` names is checked by the trust rule
+    and against its recorded sha256 before anything at all is imported or loaded, and
+    the adapter its IR copy names likewise (`campaign_trust`). ``policy`` is one the user
+    names instead (it must have the recorded sha256 too); the prefixes are the user's
+    allow-lists for this run (the project's pyproject.toml is read by the trust rule)."""
     from pifuzz_dsl.compiler import runtime
     from pifuzz_dsl.policies import PolicyLoadError, load_policy
 
     root = Path(root)
-    meta_path = root / CAMPAIGN_FILE
-    if not meta_path.exists():
-        raise LoadError(f"{root} holds no campaign (no {CAMPAIGN_FILE})")
+    meta = read_campaign(root)
+    gate = campaign_trust(root, meta, adapter_prefixes=adapter_prefixes,
+                          policy_prefixes=policy_prefixes)
+    recorded_sha = meta["policy"].get("sha256")
+    recorded_sha = recorded_sha if isinstance(recorded_sha, str) else None
+    if policy is not None:
+        policy_source, policy_gate = policy, trust.Trust(flags="replay")
+    else:
+        policy_source = meta["policy"]["source"]
+        resolved = meta["policy"].get("resolved")
+        if not Path(policy_source).exists() and isinstance(resolved, str) \
+                and Path(resolved).exists() and not trust.is_code_source(policy_source):
+            policy_source = resolved  # a model file named relative to where the campaign ran
+        policy_gate = replace(gate, named_by=f"{root / CAMPAIGN_FILE} (policy.source)")
+        try:  # before the adapter, the IR, anything: the policy is the record's claim
+            trust.check_policy_source(policy_source, recorded_sha, policy_gate)
+        except trust.TrustError as err:
+            raise LoadError(str(err)) from None
+    ir_path = root / IR_FILE
+    ir = _json_object(read_input(ir_path, "IR file", MAX_IR_BYTES), str(ir_path), "IR")
+    check_ir_settings(ir, str(ir_path))
+    ir_gate = replace(gate, named_by=f"{ir_path} (adapter)")
     try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        compiled = runtime.load_ir(root / IR_FILE)
-    except (OSError, json.JSONDecodeError, StoreError) as err:
-        raise LoadError(f"{root}: unreadable campaign ({err})") from None
+        compiled = runtime.load_ir(ir, allowed_prefixes=trust.TrustedPrefixes(ir_gate))
     except runtime.IRError as err:
-        raise LoadError(f"{root / IR_FILE}: {err}") from None
-    allowed = tuple(meta.get("options", {}).get("allowed_adapter_modules") or ())
-    adapter = instantiate_adapter(
-        compiled.adapter, compiled.adapter_kwargs, DEFAULT_ALLOWED_PREFIXES + allowed
-    )
-    policy_source = meta["policy"]["source"]
-    resolved = meta["policy"].get("resolved")
-    if not Path(policy_source).exists() and resolved and Path(resolved).exists():
-        policy_source = resolved  # recorded relative to the folder the campaign ran in
+        raise LoadError(f"{ir_path}: {err}") from None
+    except trust.TrustError as err:
+        raise LoadError(str(err)) from None
+    adapter, _ = load_adapter(compiled.adapter, compiled.adapter_kwargs, ir_gate)
     try:
-        policy = load_policy(
+        loaded_policy = load_policy(
             policy_source,
             adapter.observation_space,
             adapter.action_space,
             trust_pickle=trust_pickle,
+            gate=policy_gate,
+            expected_sha256=recorded_sha,
         )
     except PolicyLoadError as err:
+        adapter.close()
         raise LoadError(str(err)) from None
-    return OpenedCampaign(root, meta, compiled, adapter, policy)
+    return OpenedCampaign(root, meta, compiled, adapter, loaded_policy)
 
 
 @dataclass(frozen=True)
 class SpecContextFactory:
     """Rebuilds a campaign's oracle context in a worker process from plain data: the IR,
-    the adapter allow-list and the policy's source (spawn-safe, nothing inherited)."""
+    the trust contexts of the adapter and the policy, and the hashes the parent verified
+    (spawn-safe, nothing inherited; the worker imports the very code the parent did)."""
 
     ir: dict[str, Any]
     allowed_prefixes: tuple[str, ...]
     policy_source: str
     trust_pickle: bool
     options: Any
+    adapter_gate: trust.Trust | None = None
+    policy_gate: trust.Trust | None = None
+    policy_sha256: str | None = None
+    pinned: tuple[tuple[str, str], ...] = field(default=())
 
     def build(self) -> tuple[Any, EnvAdapter]:
         from pifuzz_dsl.compiler import runtime
         from pifuzz_dsl.engine.campaign import build_oracle_context
         from pifuzz_dsl.policies import load_policy
 
-        compiled = runtime.load_ir(self.ir)
-        adapter = instantiate_adapter(
-            compiled.adapter, compiled.adapter_kwargs, self.allowed_prefixes
-        )
+        adapter_gate = self.adapter_gate or trust.trust_of(self.allowed_prefixes)
+        adapter_gate = replace(adapter_gate, pinned=self.pinned)
+        # The parent loaded and proved this IR; a worker only rebuilds its operators.
+        compiled = runtime.load_ir(self.ir, reprove=False)
+        adapter, _ = load_adapter(compiled.adapter, compiled.adapter_kwargs, adapter_gate)
+        policy_gate = replace(self.policy_gate or trust.Trust(), pinned=self.pinned)
         policy = load_policy(
             self.policy_source,
             adapter.observation_space,
             adapter.action_space,
             trust_pickle=self.trust_pickle,
+            gate=policy_gate,
+            expected_sha256=self.policy_sha256,
         )
         return build_oracle_context(compiled, adapter, policy, self.options), adapter

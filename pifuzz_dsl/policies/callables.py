@@ -1,8 +1,10 @@
 """Python policies named as ``pkg.module:attr`` or ``path/to/file.py:attr``.
 
 For heuristics, scripted controllers and test doubles. **Importing a module runs its
-code**, so this form is only ever used when the user passes it explicitly; nothing in a
-spec or a campaign record makes pifuzz import a module on its own.
+code**, so the import goes through the trust rule (`pifuzz_dsl.trust`, docs/security.md):
+a source the user passes (``--policy``) is imported as given; one that a spec names only
+if it is a file beside the spec (or a module the user allows); one that a record names
+only if it is also unchanged (its sha256 is checked before it runs).
 
 ``attr`` (a dotted path inside the module) is resolved and read as follows:
 
@@ -23,18 +25,15 @@ the point mass at π(s). Every returned action batch is checked against the acti
 from __future__ import annotations
 
 import hashlib
-import importlib
-import importlib.util
 import inspect
 import os
-import re
-import sys
 from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from pifuzz_dsl import trust
 from pifuzz_dsl.policies.base import (
     PolicyCallError,
     PolicyLoadError,
@@ -46,39 +45,25 @@ from pifuzz_dsl.policies.base import (
 )
 from pifuzz_dsl.policies.distributions import categorical_draw
 
-_MODULE_FORM = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
-_FILE_FORM = re.compile(r"^(?P<file>.+\.py):(?P<attr>[A-Za-z_]\w*(\.[A-Za-z_]\w*)*)$")
-
 
 def is_callable_source(source: str) -> bool:
-    return bool(_MODULE_FORM.match(source) or _FILE_FORM.match(source))
+    return trust.is_code_source(source)
 
 
-def _import(source: str) -> tuple[Any, str]:
-    """Import the module a source names; returns it and the attribute path."""
-    m = _FILE_FORM.match(source)
+def _import(source: str, gate: trust.Trust | None, expected_sha256: str | None
+            ) -> tuple[Any, str, str | None]:
+    """Import the module a source names, through the trust gate; returns it, the
+    attribute path and the sha256 of the bytes that ran (None: an ordinary import)."""
     try:
-        if m:
-            path = m.group("file")
-            if not os.path.isfile(path):
-                raise PolicyLoadError(f"policy {source}: file not found: {path}")
-            digest = hashlib.sha256(os.path.abspath(path).encode()).hexdigest()[:12]
-            name = f"pifuzz_user_policy_{digest}"
-            spec = importlib.util.spec_from_file_location(name, path)
-            if spec is None or spec.loader is None:
-                raise PolicyLoadError(f"policy {source}: cannot import {path}")
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[name] = module
-            spec.loader.exec_module(module)
-            return module, m.group("attr")
-        module_name, attr = source.split(":", 1)
-        return importlib.import_module(module_name), attr
-    except PolicyLoadError:
-        raise
+        module, resolved = trust.import_code(source, "policy", gate or trust.Trust(),
+                                             expected_sha256)
+    except trust.TrustError as err:
+        raise PolicyLoadError(str(err)) from None
     except Exception as err:  # whatever the user's module raises while importing
         raise PolicyLoadError(
             f"policy {source}: importing the module failed: {type(err).__name__}: {err}"
         ) from None
+    return module, resolved.attr, resolved.sha256
 
 
 def _module_sha256(module: Any, source: str) -> str:
@@ -180,10 +165,18 @@ class CallablePolicy:
 
 
 def load_callable(
-    source: str, observation_space: gym.Space, action_space: gym.Space
+    source: str,
+    observation_space: gym.Space,
+    action_space: gym.Space,
+    *,
+    gate: trust.Trust | None = None,
+    expected_sha256: str | None = None,
 ) -> CallablePolicy:
-    """Import and resolve ``source``; check declared spaces and one probe call."""
-    module, attr = _import(source)
+    """Import and resolve ``source``; check declared spaces and one probe call.
+
+    ``gate`` says who named the source (default: the user, on the command line);
+    ``expected_sha256``, when given, must be the hash of the code before it runs."""
+    module, attr, verified_sha = _import(source, gate, expected_sha256)
     obj: Any = module
     for part in attr.split("."):
         if not hasattr(obj, part):
@@ -201,7 +194,7 @@ def load_callable(
         observation_space=observation_space,
         action_space=action_space,
         source=source,
-        sha256=_module_sha256(module, source),
+        sha256=verified_sha or _module_sha256(module, source),
     )
     probe = probe_observations(observation_space)
     try:

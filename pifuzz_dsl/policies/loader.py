@@ -5,7 +5,8 @@ The form is decided from the source itself, never from a spec:
 * an existing file that is a stable-baselines3 zip (a ``data`` JSON and ``policy.pth``)
   → `sb3_zip` (weights-only unless ``trust_pickle``);
 * an existing file that is a TorchScript archive → `torchscript`;
-* ``pkg.module:attr`` or ``file.py:attr`` → `callables` (imports, so runs, that code).
+* ``pkg.module:attr`` or ``file.py:attr`` → `callables` (imports, so runs, that code,
+  and only as the trust rule allows: `pifuzz_dsl.trust`, docs/security.md).
 
 Anything else is a `PolicyLoadError` whose message says what was expected.
 """
@@ -18,10 +19,17 @@ import zipfile
 
 import gymnasium as gym
 
-from pifuzz_dsl.policies.base import Policy, PolicyLoadError, read_policy_file, require_supported
+from pifuzz_dsl.policies.base import (
+    Policy,
+    PolicyLoadError,
+    read_policy_file,
+    require_supported,
+    sha256_bytes,
+)
 from pifuzz_dsl.policies.callables import is_callable_source, load_callable
 from pifuzz_dsl.policies.sb3_zip import is_sb3_zip, load_sb3_zip
 from pifuzz_dsl.policies.torchscript import is_torchscript_zip, load_torchscript
+from pifuzz_dsl.trust import Trust
 
 TRUST_PICKLE_HELP = (
     "Load a stable-baselines3 zip with SB3's own loader, which unpickles it: this RUNS CODE "
@@ -33,7 +41,8 @@ TRUST_PICKLE_HELP = (
 POLICY_HELP = (
     "The policy under test: a stable-baselines3 .zip (DQN, PPO, A2C, SAC, TD3; read "
     "without unpickling), a TorchScript file (.pt/.ts), or pkg.module:callable / "
-    "file.py:callable (imports that Python module, which runs its code)."
+    "file.py:callable (imports that Python module, which runs its code; a policy named "
+    "here is trusted because you name it, see docs/security.md)."
 )
 
 
@@ -44,6 +53,8 @@ def load_policy(
     *,
     trust_pickle: bool = False,
     temperature: float = 1.0,
+    gate: Trust | None = None,
+    expected_sha256: str | None = None,
 ) -> Policy:
     """Load ``source`` as a batched `Policy` for the environment's spaces.
 
@@ -51,14 +62,25 @@ def load_policy(
     scores are Q-values (DQN, a TorchScript Q-net) or logits (PPO, A2C). The default 1 is
     the trained distribution for logits and the plain Boltzmann policy for Q-values.
 
+    ``gate`` says who named ``source`` (default: the user, on the command line), which
+    decides whether Python code may be imported (`pifuzz_dsl.trust`). ``expected_sha256``
+    (a campaign's record) must equal the hash of the file's bytes, compared before any of
+    them is parsed, unpickled or run.
+
     Raises `PolicyLoadError` (a complete user-facing message) for a missing, unreadable,
     corrupted or unsupported file and for a policy whose spaces do not fit the env."""
     if not temperature > 0:
         raise PolicyLoadError(f"policy {source}: temperature must be > 0, got {temperature}")
     require_supported(source, env_observation_space, env_action_space)
     if not os.path.exists(source) and is_callable_source(source):
-        return load_callable(source, env_observation_space, env_action_space)
+        return load_callable(source, env_observation_space, env_action_space, gate=gate,
+                             expected_sha256=expected_sha256)
     raw = read_policy_file(source)
+    if expected_sha256 is not None and sha256_bytes(raw) != expected_sha256:
+        raise PolicyLoadError(
+            f"policy {source}: sha256 {sha256_bytes(raw)[:12]}… differs from the recorded "
+            f"{expected_sha256[:12]}…: not the policy the campaign ran; it is not loaded"
+        )
     names: list[str] = []
     if zipfile.is_zipfile(io.BytesIO(raw)):
         try:

@@ -63,7 +63,7 @@ def case_args(name: str, tmp: Path, ir: dict) -> tuple[list[str], str]:
         return [str(tmp / "nope.relax"), *new], "no such file"
     if name == "spec is a folder":
         (tmp / "dir.json").mkdir()
-        return [str(tmp / "dir.json"), *new], "cannot read IR"
+        return [str(tmp / "dir.json"), *new], "not a regular file"
     if name == "spec not utf-8":
         (tmp / "bin.relax").write_bytes(b"\xff\xfe\x00garbage")
         return [str(tmp / "bin.relax"), *new], "bin.relax"
