@@ -62,6 +62,9 @@ class CampaignOptions:
     """Seconds per step of the horizon before a rollout counts as hung (None: no limit)."""
     alpha: float | None = None
     """MMBugSound's significance level; ``None`` keeps the spec's ``alpha`` setting."""
+    total_time_limit: float | None = None
+    """Stop when the campaign's time over all its sessions reaches this (a resumed
+    campaign's remembered ``--time-limit``); ``time_limit`` is this session's."""
 
 
 def available_oracles(adapter: EnvAdapter) -> list[str]:
@@ -157,6 +160,9 @@ class Campaign:
     resumed_from: int | None = None
     """Pool size the campaign was resumed at (None: never resumed)."""
     _elapsed_offset: float = 0.0
+    _pending: list[PoolEntry] = field(default_factory=list)
+    """Recorded pool states whose bug records were lost (a torn or missing line): judged
+    again, in pool order, before the fuzzer goes on."""
 
     def __post_init__(self) -> None:
         s = self.compiled.settings
@@ -189,8 +195,11 @@ class Campaign:
 
         The fuzzer restarts at the trial after the last kept pool state's: later trials
         added nothing or were interrupted, and being deterministic they run again the
-        same way."""
+        same way. ``records["rejudge"]`` (pool records after ``pool`` whose bug records
+        were lost) rejoin the pool as they are and are judged again first: the judgement
+        is a pure function of the state, so the same bugs come back with the same ids."""
         pool, bugs, errors = records["pool"], records["bugs"], records["errors"]
+        rejudge = list(records.get("rejudge") or [])
         entries = [
             PoolEntry(
                 index=r["index"],
@@ -203,9 +212,10 @@ class Campaign:
                 trial=r["trial"],
                 counts_before=dict(r.get("counts_before") or {}),
             )
-            for r in pool
+            for r in [*pool, *rejudge]
         ]
         self.fuzzer.restore(entries, entries[-1].trial + 1 if entries else 0)
+        self._pending = entries[len(pool):]
         for r in pool:
             judged = r.get("judgement") or {}
             for name, flagged in r["verdicts"].items():
@@ -228,7 +238,8 @@ class Campaign:
         self._bug_count = len(bugs)
         self.judged = len(pool)
         self.resumed_from = len(pool)
-        stamps = [r.get("elapsed_s", 0.0) for r in (pool[-1:] + bugs[-1:] + errors[-1:])]
+        stamps = [r.get("elapsed_s", 0.0)
+                  for r in ([*pool, *rejudge][-1:] + bugs[-1:] + errors[-1:])]
         self._elapsed_offset = max([0.0, *stamps])
 
     def _should_stop(self) -> str | None:
@@ -240,6 +251,8 @@ class Campaign:
         if o.max_trials is not None and self.fuzzer.stats.trials >= o.max_trials:
             return "max-trials"
         if o.time_limit is not None and self.elapsed() - self._elapsed_offset >= o.time_limit:
+            return "time-limit"
+        if o.total_time_limit is not None and self.elapsed() >= o.total_time_limit:
             return "time-limit"
         return None
 
@@ -279,6 +292,12 @@ class Campaign:
     # -- the loop ------------------------------------------------------------------------
     def run(self, on_progress: Callable[[Progress], None] | None = None) -> dict[str, Any]:
         self._started = time.monotonic()
+        while self._pending and not self._stop_requested:
+            # Repair before progress: states already found are judged whatever the limits.
+            self.executor.submit(self._pending.pop(0))
+            for judgement in self.executor.ready():
+                self._record(judgement)
+        self._pending = []
         while True:
             reason = self._should_stop()
             if reason:
@@ -331,6 +350,7 @@ class Campaign:
                 "steps": judgement.steps,
                 "rejections": dict(sorted(judgement.rejections.items())),
                 "errors": len(judgement.errors),
+                "bugs": len(judgement.findings),
             }
             record["oracle_seconds"] = {k: round(v, 6) for k, v in judgement.seconds.items()}
             self.store.add_pool_state(record)

@@ -24,10 +24,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch, Run, State
+from pifuzz_dsl.engine.adapter import (
+    BoundedSearch,
+    EnvAdapter,
+    ExhaustiveSearch,
+    Run,
+    SearchBudget,
+    State,
+)
 from pifuzz_dsl.engine.candidates import Candidate, CandidateStream, Operator, Rejection
 from pifuzz_dsl.engine.fuzzer import PoolEntry
-from pifuzz_dsl.engine.rollout import Rollouts, run_failed
+from pifuzz_dsl.engine.rollout import Rollouts, run_failed, to_jsonable_action
 from pifuzz_dsl.engine.seeds import derive_seeds, generator
 
 ORACLE_NAMES = (
@@ -538,18 +545,31 @@ def mm_seed_bug_2_bug(ev: StateEvaluation) -> OracleResult:
     return OracleResult(True, [finding], candidates_tried=basic.candidates_tried)
 
 
+WINNING_SEARCH_NODES = 1_000_000
+"""Node budget of the search that records PerfectSeedBug's winning sequence (a node
+budget, not a time one, so the record does not depend on the machine's speed)."""
+
+
 def perfect_seed_bug(ev: StateEvaluation) -> OracleResult:
-    """PerfectSeedBug: π fails under r although some action sequence succeeds under r."""
+    """PerfectSeedBug: π fails under r although some action sequence succeeds under r.
+
+    When the adapter can also return a winning sequence (``BoundedSearch``; the own
+    Highway answers it exactly in milliseconds), the record keeps it, so that replay
+    checks the claim by playing the sequence instead of trusting a search's verdict."""
     run = ev.pool_run()
     if not ev.failed(run) or not ev.solvable(ev.entry.seed):
         return OracleResult(False)
-    finding = Finding(
-        "perfectseedbug",
-        "seed-bug",
-        ev.entry.state,
-        ev.entry.seed,
-        {"outcome": run.outcome.value, "actions": run.actions, "solvable": True},
-    )
+    evidence: dict[str, Any] = {"outcome": run.outcome.value, "actions": run.actions,
+                                "solvable": True}
+    adapter = ev.ctx.adapter
+    if isinstance(adapter, BoundedSearch):
+        found = adapter.search_winning_actions(
+            ev.entry.state, ev.entry.seed,
+            SearchBudget(max_seconds=None, max_nodes=WINNING_SEARCH_NODES),
+        )
+        if found.found and found.actions is not None:
+            evidence["winning_actions"] = [to_jsonable_action(a) for a in found.actions]
+    finding = Finding("perfectseedbug", "seed-bug", ev.entry.state, ev.entry.seed, evidence)
     return OracleResult(True, [finding])
 
 

@@ -1,10 +1,13 @@
-"""Checks before a campaign is resumed: the folder must hold a campaign, and the spec and
-the policy must be the very ones it was started with.
+"""Checks before a campaign is resumed: the folder must hold a campaign, no other process
+may be writing it, the spec and the policy must be the very ones it was started with, and
+``campaign.json`` must agree with the records it is to continue.
 
 A resumed campaign only continues the records faithfully if every input of the
 deterministic fuzzer (spec, policy, master seed, oracles, batching) is unchanged, so
-each is compared with what ``campaign.json`` recorded and any difference is refused with
-a message naming it, before the folder is touched.
+each is compared with what ``campaign.json`` recorded — and what it recorded with what
+the pool and bug records show — and any difference is refused with a message naming the
+field, before the folder is touched. The limits (``--pool-size``, ``--time-limit``) are
+remembered from the campaign's start unless given anew.
 """
 
 from __future__ import annotations
@@ -14,8 +17,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pifuzz_dsl.engine.loading import LoadedSpec, LoadError, load_spec_or_ir
-from pifuzz_dsl.engine.store import CAMPAIGN_FILE, IR_FILE
+from pifuzz_dsl.engine.seeds import derive_seed
+from pifuzz_dsl.engine.store import (
+    BUGS_FILE,
+    CAMPAIGN_FILE,
+    IR_FILE,
+    POOL_FILE,
+    CampaignLock,
+    scan_jsonl,
+    write_json_atomic,
+)
 
 
 @dataclass
@@ -83,3 +97,170 @@ def check_resume_inputs(
     batched = bool(meta["options"].get("batched", True))
     if plain is not None and plain == batched:
         raise LoadError("--plain differs from the campaign's setting; resume without it")
+
+
+# -- the folder's own consistency, before anything is appended ----------------------------
+def lock_for_resume(root: Path) -> CampaignLock:
+    """The campaign folder's lock, taken before anything of it is read: a second
+    ``--resume`` (or a ``fuzz`` still writing) is refused with the holder's pid."""
+    if not root.is_dir():
+        raise LoadError(f"{root}: no such campaign folder; nothing to resume")
+    if not (root / CAMPAIGN_FILE).exists():
+        raise LoadError(f"{root} holds no campaign (no {CAMPAIGN_FILE}); nothing to resume")
+    return CampaignLock.acquire(root)
+
+
+def _disagree(root: Path, field: str, recorded: Any, what: str) -> LoadError:
+    return LoadError(
+        f"{root / CAMPAIGN_FILE}: {field} ({recorded}) disagrees with {what}; the folder was "
+        "edited or mixes two campaigns, so it is not resumed (start a new campaign)"
+    )
+
+
+def check_records(root: Path, meta: dict[str, Any], compiled: Any) -> None:
+    """``campaign.json``'s master seed, oracles and settings against what the records
+    show (read only; a disagreement is a ``LoadError`` naming the field).
+
+    A resumed campaign continues the records with the recorded inputs; if those were
+    edited, the new records would silently belong to another campaign than the old ones.
+    What the records pin down: every pool state's seed is derived from the master seed;
+    every pool state was judged by exactly the recorded oracles, and every bug names one
+    of them; walks are at most ``walk_length`` long and pool states lie farther apart than
+    ``div_thresh``; φ and confirmation seeds number ``phi_seeds`` and ``confirm_seeds``,
+    candidates lie within ``oracle_budget``, and MMBugSound tested at the recorded alpha.
+    ``settings`` must also equal the IR copy's (whose hash ``plan_resume`` checked)."""
+    settings = compiled.settings.model_dump()
+    recorded = meta.get("settings")
+    if isinstance(recorded, dict):
+        # Only settings both know: a newer pifuzz may have settings an older record lacks.
+        for key in sorted(set(recorded) & set(settings)):
+            if recorded[key] != settings[key]:
+                raise _disagree(root, f"settings.{key}", recorded[key],
+                                f"the campaign's IR copy ({IR_FILE}: {settings[key]!r})")
+    master = meta.get("master_seed")
+    if isinstance(master, bool) or not isinstance(master, int) or master < 0:
+        raise LoadError(f"{root / CAMPAIGN_FILE}: master_seed {master!r} is not a "
+                        "non-negative integer")
+    oracles = meta.get("oracles")
+    if not isinstance(oracles, list) or not all(isinstance(o, str) for o in oracles):
+        raise LoadError(f"{root / CAMPAIGN_FILE}: oracles is not a list of names")
+    pool = scan_jsonl(root / POOL_FILE).records
+    vectors: list[np.ndarray] = []
+    walk_length = settings.get("walk_length")
+    for record in pool:
+        index = record.get("index")
+        if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+            raise LoadError(f"{root / POOL_FILE}: a pool record has index {index!r}")
+        seed = record.get("seed")
+        if seed != derive_seed(master, "pool-seed", index):
+            raise _disagree(root, "master_seed", master,
+                            f"{POOL_FILE}: pool state {index} has seed {seed}, which this "
+                            "master seed does not give")
+        judged = set((record.get("verdicts") or {}).keys())
+        if judged != set(oracles):
+            also, never = sorted(judged - set(oracles)), sorted(set(oracles) - judged)
+            how = "; ".join(part for part in (
+                f"also by {', '.join(also)}" if also else "",
+                f"not by {', '.join(never)}" if never else "") if part)
+            raise _disagree(root, "oracles", ",".join(oracles),
+                            f"{POOL_FILE}: pool state {index} was judged {how}")
+        walk = record.get("walk_actions") or []
+        if isinstance(walk_length, int) and len(walk) > walk_length:
+            raise _disagree(root, "settings.walk_length", walk_length,
+                            f"{POOL_FILE}: pool state {index} was reached by a walk of "
+                            f"{len(walk)} steps")
+        try:
+            vectors.append(np.asarray(record.get("vector"), dtype=np.float64).ravel())
+        except (TypeError, ValueError):
+            raise LoadError(f"{root / POOL_FILE}: pool state {index} has no vector") from None
+    _check_diversity(root, vectors, settings.get("div_thresh"))
+    options = meta.get("options") if isinstance(meta.get("options"), dict) else {}
+    alpha = options.get("alpha")
+    alpha = settings.get("alpha", 0.05) if alpha is None else alpha
+    for bug in scan_jsonl(root / BUGS_FILE).records:
+        _check_bug(root, bug, oracles, settings, alpha)
+
+
+def _check_diversity(root: Path, vectors: list[np.ndarray], div_thresh: Any) -> None:
+    if not isinstance(div_thresh, (int, float)) or len(vectors) < 2:
+        return
+    if len({v.size for v in vectors}) != 1:
+        raise LoadError(f"{root / POOL_FILE}: pool vectors differ in length")
+    matrix = np.stack(vectors)
+    for i in range(1, len(matrix)):
+        nearest = float(np.sqrt(((matrix[:i] - matrix[i]) ** 2).sum(axis=1)).min())
+        if nearest < div_thresh - 1e-9:  # the fuzzer keeps a state only beyond div_thresh
+            raise _disagree(root, "settings.div_thresh", div_thresh,
+                            f"{POOL_FILE}: pool state {i} lies {nearest:.4g} from an earlier one")
+
+
+def _check_bug(root: Path, bug: dict[str, Any], oracles: list[str], settings: dict[str, Any],
+               alpha: Any) -> None:
+    name = bug.get("oracle")
+    where = f"{BUGS_FILE}: bug {bug.get('id')!r}"
+    if name not in oracles:
+        raise _disagree(root, "oracles", ",".join(oracles), f"{where} is a {name!r} bug")
+    ev = bug.get("evidence") if isinstance(bug.get("evidence"), dict) else {}
+    seeds = ev.get("phi_seeds", ev.get("selection_seeds"))
+    if isinstance(seeds, list) and len(seeds) != settings.get("phi_seeds"):
+        raise _disagree(root, "settings.phi_seeds", settings.get("phi_seeds"),
+                        f"{where} estimates P_φ on {len(seeds)} seeds")
+    k = ev.get("candidate_index")
+    budget = settings.get("oracle_budget")
+    if isinstance(k, int) and isinstance(budget, int) and not 0 <= k < budget:
+        raise _disagree(root, "settings.oracle_budget", budget,
+                        f"{where} names candidate {k}")
+    if name == "mmbugsound":
+        confirm = ev.get("confirm_seeds")
+        if isinstance(confirm, list) and len(confirm) != settings.get("confirm_seeds", 100):
+            raise _disagree(root, "settings.confirm_seeds", settings.get("confirm_seeds", 100),
+                            f"{where} was confirmed on {len(confirm)} seeds")
+        if ev.get("alpha") != alpha:
+            raise _disagree(root, "options.alpha", alpha,
+                            f"{where} was tested at alpha {ev.get('alpha')}")
+
+
+def campaign_elapsed(records: dict[str, Any]) -> float:
+    """Campaign time before this session: the latest stamp of the kept records (what
+    ``Campaign.restore`` continues from)."""
+    pool = [*records.get("pool", []), *records.get("rejudge", [])]
+    last = pool[-1:] + records.get("bugs", [])[-1:] + records.get("errors", [])[-1:]
+    stamps = [r.get("elapsed_s") for r in last]
+    return max([0.0, *(float(s) for s in stamps if isinstance(s, (int, float)))])
+
+
+def remember_limits(root: Path, meta: dict[str, Any], options: Any, records: dict[str, Any],
+                    pool_size: int | None, time_limit: float | None) -> list[str]:
+    """Limits of a resumed campaign: ``--pool-size`` and ``--time-limit`` as given now,
+    else the ones the campaign was started (or last resumed) with. ``campaign.json``'s
+    ``options.time_limit`` is the campaign's total time: a remembered one continues
+    until the campaign as a whole has run that long, and a new ``--time-limit T`` (this
+    session's, as ``--help`` says) is recorded as the time so far plus T. Sets
+    ``options.pool_size`` / ``options.total_time_limit``, rewrites ``campaign.json`` when
+    a limit changed, and returns what to tell the user."""
+    recorded = meta.get("options") if isinstance(meta.get("options"), dict) else {}
+    elapsed = campaign_elapsed(records)
+    found = len(records.get("pool", [])) + len(records.get("rejudge", []))
+    notes: list[str] = []
+    old_pool, old_time = recorded.get("pool_size"), recorded.get("time_limit")
+    if pool_size is None and isinstance(old_pool, int) and not isinstance(old_pool, bool):
+        options.pool_size = old_pool
+        notes.append(f"--pool-size {old_pool}, remembered from the campaign "
+                     "(give --pool-size to change it)")
+    if options.pool_size is not None and found >= options.pool_size:
+        notes.append(f"the pool already holds {found} states (--pool-size "
+                     f"{options.pool_size}); give a larger --pool-size to grow it")
+    total: float | None
+    if time_limit is None:
+        total = float(old_time) if isinstance(old_time, (int, float)) else None
+        if total is not None:
+            options.total_time_limit = total
+            left = max(0.0, total - elapsed)
+            notes.append(f"--time-limit {total:g} s for the whole campaign, remembered from "
+                         f"it: {left:.0f} s left (give --time-limit to run longer)")
+    else:
+        total = round(elapsed + float(time_limit), 3)
+    updated = dict(recorded, pool_size=options.pool_size, time_limit=total)
+    if updated != recorded:
+        write_json_atomic(root / CAMPAIGN_FILE, {**meta, "options": updated})
+    return notes
