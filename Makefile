@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint clean
+.PHONY: setup demo test lint clean differential
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -27,6 +27,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
+
+# The long differential run of the compiler's proofs (>= 100,000 random specs; long).
+differential: $(STAMP)
+	$(BIN)/python bench/bench_differential.py --examples 100000 --out build/differential
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
