@@ -1,28 +1,38 @@
-"""`pifuzz lint --dynamic`: the simulator's check of Definition 2 (RLX801).
+"""`pifuzz lint --dynamic`: the simulator's check of each operation (RLX801-RLX804).
 
-The unsound fixture declares `fewer cars` harder, so adding a car right in front of the
-agent passes the static proofs as a relaxation; the dynamic check must flag it at the
-operation, with reproducers, while the shipped Highway spec and the fixture's fixed
-counterpart pass. Small --samples keep this fast; the findings are deterministic.
+Every broken fixture in tests/fixtures/specs/dynamic/broken/ passes static lint (RLX802's
+with the RLX404 warning its `unchecked` asks for) and has a real error the check must
+report at the operation's name; the shipped specs and the fixed fixtures must pass
+`--dynamic --strict`. Small --samples keep each test within seconds; the findings are
+deterministic (seeded sampling, node-budgeted searches).
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
+import pytest
 from typer.testing import CliRunner, Result
 
 from pifuzz_dsl.cli.main import app
-from pifuzz_dsl.engine.adapter import Outcome
-from pifuzz_dsl.engine.dynamic_lint import replay
+from pifuzz_dsl.engine import dynamic_lint
+from pifuzz_dsl.engine.dynamic_lint import CONFIRMATIONS, replay
 from pifuzz_dsl.engine.loading import instantiate_adapter
 
 ROOT = Path(__file__).resolve().parents[2]
+SPECS = ROOT / "specs"
 DYNAMIC = ROOT / "tests" / "fixtures" / "specs" / "dynamic"
-UNSOUND = DYNAMIC / "broken" / "rlx801_add_car_as_relax.relax"
-FIXED = UNSOUND.parents[1] / "fixed" / UNSOUND.name
-HIGHWAY = ROOT / "specs" / "highway.relax"
+BROKEN = DYNAMIC / "broken"
+FIXED = DYNAMIC / "fixed"
+ADD_CAR = BROKEN / "rlx801_add_car_as_relax.relax"
+UNCHECKED = BROKEN / "rlx802_unchecked_raise_as_relax.relax"
+RAISING = BROKEN / "rlx803_raising_helper.relax"
+HANGING = BROKEN / "rlx803_hanging_helper.relax"
+ROADBLOCK = BROKEN / "rlx804_add_car_too_close.relax"
+LUNAR_SWAPPED = DYNAMIC / "undecided" / "lunar_raise_as_relax.relax"
+TOY = ("--allow-adapter-module", "tests.fixtures")
 runner = CliRunner()
 
 
@@ -32,56 +42,198 @@ def run(*args: str | Path) -> Result:
     return result
 
 
-def test_static_lint_passes_the_unsound_fixture() -> None:
-    r = run("lint", "--strict", UNSOUND)
-    assert r.exit_code == 0, r.output
-    assert "RLX801" not in r.output
-
-
-def test_dynamic_lint_flags_the_unsound_fixture(tmp_path: Path) -> None:
-    out = tmp_path / "cex.json"
-    r = run("lint", "--dynamic", "--samples", "8", "--format", "json", "--out", out, UNSOUND)
-    assert r.exit_code == 0, r.output  # warnings only, no --strict
+def dynamic(tmp_path: Path, spec: Path, *extra: str | Path, samples: int = 6
+            ) -> tuple[Result, list[dict[str, Any]], dict[str, Any]]:
+    """``lint --dynamic --format json``: (result, diagnostics, the spec's report)."""
+    out = tmp_path / "dyn.json"
+    r = run("lint", "--dynamic", "--samples", str(samples), "--format", "json", "--out", out,
+            *extra, spec)
     start = r.output.index("[")
-    diags = json.loads(r.output[start:])
-    flagged = {d["message"].split("`")[1]: d for d in diags if d["code"] == "RLX801"}
-    assert "add_car_in_front" in flagged
-    d = flagged["add_car_in_front"]
-    assert (d["line"], d["column"], d["severity"]) == (17, 7, "warning")  # the op's name
-    data = json.loads(out.read_text())
-    (report,) = data.values()
-    ops = {o["operation"]: o for o in report["operations"]}
-    assert ops["add_car_in_front"]["pairs"] > 0
-    assert ops["add_car_in_front"]["counterexamples"] > 0
-    cex = next(c for c in report["counterexamples"]
-               if c["operation"] == "add_car_in_front" and c["kind"] == "actions")
-    # the reproducer reproduces: the actions win from the harder state, fail from the easier
+    diags = json.loads(r.output[start:r.output.rindex("]") + 1])
+    (report,) = json.loads(out.read_text()).values()
+    return r, diags, report
+
+
+def ops(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    return {o["operation"]: o for o in report["operations"]}
+
+
+def codes_at(diags: list[dict[str, Any]]) -> set[tuple[str, str, int, int]]:
+    return {(d["code"], d["severity"], d["line"], d["column"]) for d in diags
+            if d["code"].startswith("RLX8")}
+
+
+def assert_pairs_add_up(report: dict[str, Any]) -> None:
+    """Every pair is accounted for exactly once."""
+    for o in report["operations"]:
+        parts = o["harder_lost"] + o["errors"] + sum(o[c] for c in CONFIRMATIONS)
+        assert parts == o["pairs"], o
+
+
+# ---- the broken fixtures pass static lint --------------------------------------------------
+
+
+@pytest.mark.parametrize("spec", [ADD_CAR, ROADBLOCK, RAISING, HANGING, LUNAR_SWAPPED],
+                         ids=lambda p: p.stem)
+def test_static_lint_passes_the_broken_fixtures(spec: Path) -> None:
+    r = run("lint", "--strict", *TOY, spec)
+    assert r.exit_code == 0, r.output
+
+
+def test_static_lint_only_warns_about_unchecked() -> None:
+    r = run("lint", "--format", "json", UNCHECKED)
+    assert r.exit_code == 0, r.output
+    assert {d["code"] for d in json.loads(r.output)} == {"RLX404"}
+
+
+# ---- what the check reports ----------------------------------------------------------------
+
+
+def test_definition_2_counterexample_is_an_error_with_a_reproducer(tmp_path: Path) -> None:
+    """`fewer cars` declared harder: adding a car right in front is "proven" a relaxation.
+    The exact search proves relaxed states unsolvable under seeds the original is won."""
+    r, diags, report = dynamic(tmp_path, ADD_CAR, samples=6)
+    assert r.exit_code == 1, r.output
+    assert codes_at(diags) == {("RLX801", "error", 17, 7)}  # the relax's name
+    op = ops(report)["add_car_in_front"]
+    assert op["counterexample"] > 0 and op["wrong_direction"] == 0
+    assert_pairs_add_up(report)
+    cex = next(f for f in report["findings"] if f["kind"] == "counterexample")
     adapter = instantiate_adapter("envs.highway.adapter:HighwayAdapter")
     harder = adapter.state_from_json(cex["harder_state"])
     easier = adapter.state_from_json(cex["easier_state"])
     assert replay(adapter, harder, cex["seed"], cex["actions"], "failure")[0] == "success"
-    assert replay(adapter, easier, cex["seed"], cex["actions"], "failure")[0] == "failure"
-    assert Outcome.FAILURE.value == cex["easier_outcome"]
+    assert not adapter.solvable(easier, cex["seed"])
 
 
-def test_strict_turns_the_warning_into_exit_1() -> None:
-    r = run("lint", "--dynamic", "--strict", "--samples", "4", UNSOUND)
-    assert r.exit_code == 1
-    assert "RLX801" in r.output and "rlx801_add_car_as_relax.relax:17:7" in r.output
+def test_wrong_direction_in_the_declared_order_needs_no_rollout(tmp_path: Path) -> None:
+    r, diags, report = dynamic(tmp_path, UNCHECKED, samples=3)
+    assert r.exit_code == 1, r.output
+    assert codes_at(diags) == {("RLX802", "error", 19, 7)}
+    op = ops(report)["move_surface"]
+    assert op["wrong_direction"] == op["applications"] == 3
+    assert op["order"] == {"harder": 3} and op["pairs"] == 0  # no pair, no rollout
+    (d,) = [d for d in diags if d["code"] == "RLX802"]
+    assert "harder than its state" in d["message"]
 
 
-def test_shipped_highway_spec_and_the_fixed_fixture_pass() -> None:
-    r = run("lint", "--dynamic", "--strict", "--samples", "8", HIGHWAY, FIXED)
+def test_unrelax_that_makes_states_unsolvable_is_a_warning(tmp_path: Path) -> None:
+    r, diags, report = dynamic(tmp_path, ROADBLOCK, samples=4)
+    assert r.exit_code == 0, r.output  # a warning
+    assert codes_at(diags) == {("RLX804", "warning", 25, 9)}
+    assert ops(report)["add_car_ahead"]["made_unsolvable"] > 0
+    assert run("lint", "--dynamic", "--strict", "--samples", "4", ROADBLOCK).exit_code == 1
+
+
+def test_an_operation_that_raises_is_reported_and_the_check_goes_on(tmp_path: Path) -> None:
+    r, diags, report = dynamic(tmp_path, RAISING, *TOY, samples=12)
+    assert r.exit_code == 1, r.output
+    assert codes_at(diags) == {("RLX803", "error", 23, 9)}
+    op = ops(report)["add_obstacle_behind"]
+    assert op["raised"] > 0 and op["pairs"] > 0  # the other applications were still tried
+    assert "HelperFault" in next(f["detail"] for f in report["findings"])
+
+
+def test_an_operation_that_hangs_is_stopped_and_reported(tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(dynamic_lint, "DEFAULT_LIMITS", dynamic_lint.Limits(apply_seconds=0.2))
+    r, diags, report = dynamic(tmp_path, HANGING, *TOY, samples=12)
+    assert r.exit_code == 1, r.output
+    assert codes_at(diags) == {("RLX803", "error", 23, 9)}
+    op = ops(report)["add_obstacle_behind"]
+    assert op["timeouts"] == 1  # not applied again after its first hang
+    assert report["seconds"] < 10
+
+
+def test_stand_in_operations_that_raise_or_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Any exception type, and a loop in the operation itself, not just in a helper."""
+    from tests.fixtures.toy_domain import ToyAdapter, toy_compiled
+
+    class Boom:
+        name, direction, source = "boom", "relax", "x.relax:3:7"
+
+        def apply(self, view: Any, rng: Any, helpers: Any) -> Any:
+            raise SystemError("boom")
+
+    class Loop:
+        name, direction, source = "loop", "unrelax", "x.relax:9:9"
+
+        def apply(self, view: Any, rng: Any, helpers: Any) -> Any:
+            while True:
+                pass
+
+    compiled = toy_compiled()
+    compiled.relaxations, compiled.unrelaxations = [Boom()], [Loop()]
+    report = dynamic_lint.check_operations(
+        compiled, ToyAdapter(), None, samples=3, seed=0,
+        limits=dynamic_lint.Limits(apply_seconds=0.1))
+    assert report.tallies["boom"].raised == 3 and report.tallies["loop"].timeouts == 1
+    found = {(d.code, d.line, d.column) for d in dynamic_lint.diagnostics(report, "x.relax")}
+    assert found == {("RLX803", 3, 7), ("RLX803", 9, 9)}
+
+
+# ---- what must stay clean --------------------------------------------------------------------
+
+
+def test_shipped_highway_and_lunar_lander_specs_pass_strict(tmp_path: Path) -> None:
+    for spec, samples in ((SPECS / "highway.relax", 8), (SPECS / "lunar_lander.relax", 4)):
+        r, diags, report = dynamic(tmp_path, spec, "--strict", samples=samples)
+        assert r.exit_code == 0, r.output
+        assert not codes_at(diags)
+        assert_pairs_add_up(report)
+        assert all(o["pairs"] > 0 for o in report["operations"])
+        assert not report["findings"]
+
+
+def test_fixed_fixtures_pass_strict() -> None:
+    fixed = [FIXED / p.name for p in (ADD_CAR, ROADBLOCK, UNCHECKED)]
+    r = run("lint", "--dynamic", "--strict", "--samples", "4", *fixed)
     assert r.exit_code == 0, r.output
-    assert "RLX801" not in r.output
-    assert "remove_car_ahead" in r.output and "add_car_ahead" in r.output  # the summary
+    r = run("lint", "--dynamic", "--strict", "--samples", "4", *TOY,
+            FIXED / RAISING.name, FIXED / HANGING.name)
+    assert r.exit_code == 0, r.output
+
+
+def test_swapped_lunar_lander_order_is_not_claimed_without_proof(tmp_path: Path) -> None:
+    """Raising the surface declared a relaxation: wrong, but on LunarLander the bounded
+    search finds landings or runs out of budget; it can prove a state unsolvable only when
+    every action sequence crashes within a few steps. So the check must not claim an
+    error: whatever it does not confirm is a note."""
+    r, diags, report = dynamic(tmp_path, LUNAR_SWAPPED, samples=4)
+    assert r.exit_code == 0, r.output
+    assert not codes_at(diags)
+    assert_pairs_add_up(report)
+    assert ops(report)["raise_surface"]["pairs"] > 0
+
+
+# ---- the output ------------------------------------------------------------------------------
+
+
+def test_the_terminal_table_names_each_confirmation() -> None:
+    r = run("lint", "--dynamic", "--samples", "3", SPECS / "highway.relax")
+    assert r.exit_code == 0, r.output
+    for column in ("pairs", "harder lost", "same actions", "policy", "search",
+                   "not confirmed", "counterex.", "wrong dir", "timeout"):
+        assert column in r.output
+    assert "remove_car_ahead" in r.output and "add_car_ahead" in r.output
+
+
+def test_the_check_is_reproducible(tmp_path: Path) -> None:
+    def strip(report: dict[str, Any]) -> dict[str, Any]:
+        report = dict(report, seconds=0)
+        report["operations"] = [dict(o, seconds=0) for o in report["operations"]]
+        return report
+
+    a = dynamic(tmp_path, ROADBLOCK, samples=3)[2]
+    b = dynamic(tmp_path, ROADBLOCK, samples=3)[2]
+    assert strip(a) == strip(b)
 
 
 def test_without_dynamic_lint_is_unchanged() -> None:
-    r = run("lint", HIGHWAY)
+    r = run("lint", SPECS / "highway.relax")
     assert r.exit_code == 0
     assert r.output == "All checks passed (1 file).\n"
 
 
 def test_bad_samples_is_a_usage_error() -> None:
-    assert run("lint", "--dynamic", "--samples", "0", HIGHWAY).exit_code == 2
+    assert run("lint", "--dynamic", "--samples", "0", SPECS / "highway.relax").exit_code == 2
