@@ -36,6 +36,7 @@ from pifuzz_dsl.engine.loading import (
     campaign_trust,
     load_adapter,
     load_spec_or_ir,
+    read_campaign,
     recorded_source,
     spec_policy,
     trust_record,
@@ -323,6 +324,7 @@ def fuzz(
             lock = lock_for_resume(resume)  # first: a second writer learns the holder's pid
             # The policy campaign.json names is checked (trust rule, sha256) before any
             # spec, adapter or policy is imported or loaded.
+            read_campaign(resume)  # a regular file under a size limit (never a FIFO)
             meta = read_campaign_meta(resume)
             gate = campaign_trust(resume, meta, adapter_prefixes=allowed,
                                   policy_prefixes=policy_allowed, flags="fuzz")

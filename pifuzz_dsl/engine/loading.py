@@ -334,8 +334,13 @@ def read_campaign(root: Path) -> dict[str, Any]:
         raise LoadError(f"{root}: no such campaign folder")
     if not meta_path.exists():
         raise LoadError(f"{root} holds no campaign (no {CAMPAIGN_FILE})")
-    meta = _json_object(read_input(meta_path, "campaign file", MAX_CAMPAIGN_BYTES),
-                        str(meta_path), "the campaign record")
+    data = read_input(meta_path, "campaign file", MAX_CAMPAIGN_BYTES)
+    try:
+        meta = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
+        raise LoadError(f"{meta_path}: unreadable campaign record ({err})") from None
+    if not isinstance(meta, dict):
+        raise LoadError(f"{meta_path}: unreadable campaign record (not a JSON object)")
     if not isinstance(meta.get("policy"), dict) or not isinstance(
             meta["policy"].get("source"), str):
         raise LoadError(f"{meta_path}: names no policy (policy.source)")
