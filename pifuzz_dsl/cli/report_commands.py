@@ -137,9 +137,9 @@ def replay(
     the witness is recomputed from it by the recorded operation (and must lie on the
     required side of the spec's `harder when` order), and the oracle's condition (counts,
     p-value, per-seed optimum) is recomputed on seeds re-derived from the master seed.
-    Exit 0 when every check passes, 1 when one does not (with --all: any record; each
-    is named with the check it failed), 2 on a usage error or a policy file whose sha256
-    differs from the campaign's."""
+    Exit 0 when every check passes, 1 when one does not or the record lacks what a
+    check needs (with --all: any record; each is named with the check it failed), 2 on
+    a usage error or a policy file whose sha256 differs from the campaign's."""
     import torch
 
     from pifuzz_dsl.reports.bug_replay import (
@@ -188,9 +188,9 @@ def replay(
         console.print("[bold green]verified: reproduced, and every check of the claim passed[/]")
         return
     if result.status == "unverifiable":
-        console.print("[bold yellow]reproduced, but not verifiable:[/] "
+        console.print("[bold red]NOT verified:[/] the runs reproduce, but "
                       + escape("; ".join(result.result.unverified)), soft_wrap=True)
-        return
+        raise typer.Exit(EXIT_NOT_REPRODUCED)
     console.print("[bold red]NOT reproduced:[/] " + escape(_failure(result)), soft_wrap=True)
     raise typer.Exit(EXIT_NOT_REPRODUCED)
 
@@ -261,7 +261,7 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
     for reason, n in sorted(reasons.items()):
         console.print(f"[yellow]not verifiable[/] {n} records: {escape(reason)}",
                       soft_wrap=True)
-    if failed:
+    if failed or unverifiable:
         raise typer.Exit(EXIT_NOT_REPRODUCED)
 
 

@@ -463,42 +463,47 @@ class _Verifier:
         assert w is not None and witness is not None
         ext = rec.oracle == "mmseedbugext"
         role, direction = ("relaxed-from", "relax") if ext else ("unrelaxed", "unrelax")
-        self.require("the witness has its oracle's role", (w.role, w.direction) ==
-                     (role, direction), f"role {w.role!r}, direction {w.direction!r}")
+        self.check("the witness has its oracle's role", (w.role, w.direction) ==
+                   (role, direction), f"role {w.role!r}, direction {w.direction!r}")
         k = getattr(ev, "candidate_index", None)
         c = self.campaign
         if k is None:
             self.result.unverified.append(OLD_WITNESS)
-        elif c is not None:
-            assert rec.pool_index is not None
-            stream = c.stream(self.adapter, direction, rec.pool_index)
-            name = ("the bug state is recomputed from the pool state by the recorded operation"
-                    if ext else
-                    "the witness is recomputed from the pool state by the recorded operation")
-            self.require(f"the candidate index is within the oracle budget ({c.oracle_budget})",
-                         0 <= k < len(stream), f"candidate_index {k}")
-            cand = stream.get(k)
-            if not isinstance(cand, Candidate):
-                self.require(name, False, f"candidate {k} of the {direction} stream was "
-                             f"rejected ({cand.kind}: {cand.reason})")
-            assert isinstance(cand, Candidate)
-            made = canonical(self.adapter.state_to_json(cand.state))
-            claimed = canonical(rec.state if ext else w.state)
-            problems = [
-                f"operation {cand.operation!r}, recorded {w.operation!r}"
-                if cand.operation != w.operation else "",
-                f"params {canonical(cand.params)}, recorded {canonical(w.params)}"
-                if canonical(cand.params) != canonical(w.params) else "",
-                f"picked {canonical(cand.picked)}, recorded {canonical(w.picked)}"
-                if canonical(cand.picked) != canonical(w.picked) else "",
-                "the resulting state differs from the recorded one" if made != claimed else "",
-            ]
-            self.require(name, not any(problems),
-                         f"candidate {k} of the {direction} stream: "
-                         + "; ".join(p for p in problems if p))
-        else:
+        elif c is None:
             self.result.unverified.append("witness not recomputed (no campaign folder)")
+        else:
+            assert rec.pool_index is not None
+            self._recompute(rec, w, k, c, direction, ext)
         self._order(rec, state, witness, direction)
+
+    def _recompute(self, rec: BugRecord, w: WitnessRecord, k: int, c: CampaignEvidence,
+                   direction: str, ext: bool) -> None:
+        assert rec.pool_index is not None
+        stream = c.stream(self.adapter, direction, rec.pool_index)
+        name = ("the bug state is recomputed from the pool state by the recorded operation"
+                if ext else
+                "the witness is recomputed from the pool state by the recorded operation")
+        if not self.check(f"the candidate index is within the oracle budget "
+                          f"({c.oracle_budget})", 0 <= k < len(stream), f"candidate_index {k}"):
+            return
+        cand = stream.get(k)
+        if not isinstance(cand, Candidate):
+            self.check(name, False, f"candidate {k} of the {direction} stream was rejected "
+                       f"({cand.kind}: {cand.reason})")
+            return
+        made = canonical(self.adapter.state_to_json(cand.state))
+        claimed = canonical(rec.state if ext else w.state)
+        problems = [
+            f"operation {cand.operation!r}, recorded {w.operation!r}"
+            if cand.operation != w.operation else "",
+            f"params {canonical(cand.params)}, recorded {canonical(w.params)}"
+            if canonical(cand.params) != canonical(w.params) else "",
+            f"picked {canonical(cand.picked)}, recorded {canonical(w.picked)}"
+            if canonical(cand.picked) != canonical(w.picked) else "",
+            "the resulting state differs from the recorded one" if made != claimed else "",
+        ]
+        self.check(name, not any(problems), f"candidate {k} of the {direction} stream: "
+                   + "; ".join(p for p in problems if p))
 
     def _order(self, rec: BugRecord, state: State, witness: State, direction: str) -> None:
         c = self.campaign

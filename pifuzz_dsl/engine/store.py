@@ -375,10 +375,10 @@ def plan_repair(root: Path) -> RepairPlan:
     oracles_seen: dict[int, set[str]] = {}
     for b in in_pool:
         oracles_seen.setdefault(b["pool_index"], set()).add(b["oracle"])
-    # Older records say only which oracles flagged a state, not how many bugs it had: if
-    # the file breaks off after a recorded state's bugs, the last of them may be lost.
-    uncertain = (in_pool[-1]["pool_index"]
-                 if in_pool and not beyond and (damage or torn_bug) else None)
+    # Older records say only which oracles flagged a state, not how many bugs it had: a
+    # file cut after some of the last state's bug records (even at a line's end) would
+    # look complete, so that state is judged again unless a later state's bugs follow.
+    uncertain = in_pool[-1]["pool_index"] if in_pool and not beyond else None
     first_bad = kept
     for record in pool:
         i = record["index"]
@@ -398,6 +398,9 @@ def plan_repair(root: Path) -> RepairPlan:
             where = f"line {damage} is {problem}"
         elif torn_bug:
             where = f"line {bugs_scan.damaged_line} is {bugs_scan.reason}"
+        elif first_bad == uncertain:
+            where = (f"the pool records (written by an older pifuzz) do not count their bugs, "
+                     f"so the last bug records, of pool state {first_bad}, may be cut short")
         else:
             where = "bug records are missing"
         redone = sum(b["pool_index"] >= first_bad for b in in_pool)
