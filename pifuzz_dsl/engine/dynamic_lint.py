@@ -88,12 +88,14 @@ COUNTEREXAMPLE_CODE = "RLX801"
 ORDER_CODE = "RLX802"
 FAULT_CODE = "RLX803"
 UNSOLVABLE_CODE = "RLX804"
+UNCONFIRMED_CODE = "RLX805"
 DYNAMIC_CODE = COUNTEREXAMPLE_CODE  # the name before the other codes existed
 SEVERITIES: dict[str, str] = {
     COUNTEREXAMPLE_CODE: "error",
     ORDER_CODE: "error",
     FAULT_CODE: "error",
     UNSOLVABLE_CODE: "warning",
+    UNCONFIRMED_CODE: "note",
 }
 """The severity of each code this check reports (docs/gen_diagnostics_table.py reads it:
 compiling a dynamic fixture shows nothing)."""
@@ -639,7 +641,7 @@ def check_operations(
                             "and easier ones have no policy witness")
     if not checker.searching:
         report.notes.append(
-            f"the {type(adapter).__name__} adapter offers no search: a pair the same actions "
+            f"{type(adapter).__name__} offers no search: a pair the same actions "
             "and the policy do not confirm stays not confirmed, and no counterexample can "
             "be proven")
     ops = list(getattr(compiled, "operators", None)
@@ -723,7 +725,8 @@ def _one(checker: _Checker, op: Any, tally: OperationTally, i: int, j: int, m: i
 
 
 def diagnostics(report: DynamicReport, file: str) -> list[Any]:
-    """At most one diagnostic per operation and code, at the operation's name."""
+    """At most one diagnostic per operation and code, at the operation's name. Pairs not
+    confirmed are a note (RLX805): not finding a win is no proof that there is none."""
     from pifuzz_dsl.language.diagnostics import Diagnostic
 
     out = []
@@ -769,7 +772,25 @@ def diagnostics(report: DynamicReport, file: str) -> list[Any]:
             out.append(Diagnostic(code=code, severity=SEVERITIES[code],  # type: ignore[arg-type]
                                   message=what, line=line, column=col, help=help_text,
                                   file=file))
+        if tally.not_confirmed:
+            first_u = next(u for u in report.unconfirmed if u.operation == tally.operation)
+            won = tally.pairs - tally.harder_lost - tally.errors
+            out.append(Diagnostic(
+                code=UNCONFIRMED_CODE, severity=SEVERITIES[UNCONFIRMED_CODE],  # type: ignore[arg-type]
+                message=f"`{tally.operation}`: {tally.not_confirmed} of {won} pairs whose "
+                f"harder state is won were not confirmed: neither the same actions, the "
+                f"policy nor {_search_phrase(report.search)} won the easier state, and "
+                f"nothing proved it unsolvable; first: sample {first_u.sample}, seed "
+                f"{first_u.seed} ({first_u.search})",
+                line=line, column=col, file=file,
+                help="evidence, not a proof either way; a larger --samples or search budget, "
+                "or a policy that is better on the easier states, may settle it"))
     return out
+
+
+def _search_phrase(kind: str) -> str:
+    return {"exact": "the exact search", "bounded": "the bounded search"}.get(
+        kind, "a search (the adapter has none)")
 
 
 def _position(source: str) -> tuple[int, int]:
@@ -814,11 +835,5 @@ def summary_lines(report: DynamicReport, file: str) -> list[str]:
                     f"{t.counterexample:>10} "
                     f"{(t.made_unsolvable if t.direction == 'unrelax' else '-'):>12} "
                     f"{t.errors:>6} {t.seconds:>7.1f}")
-    for t in report.tallies.values():
-        if t.not_confirmed:
-            won = t.pairs - t.harder_lost - t.errors
-            rows.append(f"  note: `{t.operation}`: {t.not_confirmed} of {won} pairs with a won "
-                        "harder state not confirmed within the budget (no witness found on "
-                        "the easier state, and no proof that it is unsolvable)")
     rows += [f"  note: {n}" for n in report.notes]
     return rows

@@ -1,4 +1,4 @@
-"""`pifuzz lint --dynamic`: the simulator's check of each operation (RLX801-RLX804).
+"""`pifuzz lint --dynamic`: the simulator's check of each operation (RLX801-RLX805).
 
 Every broken fixture in tests/fixtures/specs/dynamic/broken/ passes static lint (RLX802's
 with the RLX404 warning its `unchecked` asks for) and has a real error the check must
@@ -31,8 +31,10 @@ UNCHECKED = BROKEN / "rlx802_unchecked_raise_as_relax.relax"
 RAISING = BROKEN / "rlx803_raising_helper.relax"
 HANGING = BROKEN / "rlx803_hanging_helper.relax"
 ROADBLOCK = BROKEN / "rlx804_add_car_too_close.relax"
+BLIND = BROKEN / "rlx805_no_search_to_prove.relax"
 LUNAR_SWAPPED = DYNAMIC / "undecided" / "lunar_raise_as_relax.relax"
 TOY = ("--allow-adapter-module", "tests.fixtures")
+GREEDY = ("--policy", "tests.fixtures.hostile_adapters:greedy_act")
 runner = CliRunner()
 
 
@@ -73,7 +75,7 @@ def assert_pairs_add_up(report: dict[str, Any]) -> None:
 # ---- the broken fixtures pass static lint --------------------------------------------------
 
 
-@pytest.mark.parametrize("spec", [ADD_CAR, ROADBLOCK, RAISING, HANGING, LUNAR_SWAPPED],
+@pytest.mark.parametrize("spec", [ADD_CAR, ROADBLOCK, RAISING, HANGING, BLIND, LUNAR_SWAPPED],
                          ids=lambda p: p.stem)
 def test_static_lint_passes_the_broken_fixtures(spec: Path) -> None:
     r = run("lint", "--strict", *TOY, spec)
@@ -145,6 +147,18 @@ def test_an_operation_that_hangs_is_stopped_and_reported(tmp_path: Path,
     assert report["seconds"] < 10
 
 
+def test_pairs_nothing_can_settle_are_notes(tmp_path: Path) -> None:
+    """No search: a wrong order shows only as pairs no witness was found for."""
+    r, diags, report = dynamic(tmp_path, BLIND, *TOY, *GREEDY, "--strict", samples=10)
+    assert r.exit_code == 0, r.output  # notes fail nothing, not even --strict
+    assert codes_at(diags) == {("RLX805", "note", 19, 7), ("RLX805", "note", 27, 9)}
+    op = ops(report)["add_obstacle_ahead"]
+    assert op["not_confirmed"] > 0 and op["counterexample"] == 0
+    (u, *_) = [u for u in report["not_confirmed"] if u["operation"] == "add_obstacle_ahead"]
+    assert u["harder_actions"] and u["search"] == "no search"
+    assert_pairs_add_up(report)
+
+
 def test_stand_in_operations_that_raise_or_loop(monkeypatch: pytest.MonkeyPatch) -> None:
     """Any exception type, and a loop in the operation itself, not just in a helper."""
     from tests.fixtures.toy_domain import ToyAdapter, toy_compiled
@@ -189,9 +203,11 @@ def test_fixed_fixtures_pass_strict() -> None:
     fixed = [FIXED / p.name for p in (ADD_CAR, ROADBLOCK, UNCHECKED)]
     r = run("lint", "--dynamic", "--strict", "--samples", "4", *fixed)
     assert r.exit_code == 0, r.output
-    r = run("lint", "--dynamic", "--strict", "--samples", "4", *TOY,
-            FIXED / RAISING.name, FIXED / HANGING.name)
+    assert "RLX8" not in r.output
+    r = run("lint", "--dynamic", "--strict", "--samples", "10", *TOY, *GREEDY,
+            FIXED / RAISING.name, FIXED / HANGING.name, FIXED / BLIND.name)
     assert r.exit_code == 0, r.output
+    assert "RLX8" not in r.output
 
 
 def test_swapped_lunar_lander_order_is_not_claimed_without_proof(tmp_path: Path) -> None:
