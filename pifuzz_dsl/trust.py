@@ -241,9 +241,7 @@ def _flag(role: Role, trust: Trust, module: str | None, target: str, file: str |
 def _refuse(role: Role, target: str, trust: Trust, why: str, *, module: str | None = None,
             file: str | None = None) -> TrustError:
     how = _flag(role, trust, module, target, file)
-    return _error(trust, f"{role} {target!r}: {why}; pifuzz imports only its "
-                      f"own packages, code you name for this run, and files beside the spec "
-                      f"that it names by a relative path ({SECURITY_DOC}). To allow it, {how}")
+    return _error(trust, f"{role} {target!r}: {why} ({SECURITY_DOC}). To allow it, {how}")
 
 
 def parse_target(target: str, role: Role, trust: Trust) -> tuple[str | None, str | None, str]:
@@ -414,7 +412,7 @@ def resolve(target: str, role: Role, trust: Trust, recorded_sha256: str | None =
     if local is None:
         if module is not None:
             why = (f"module {module} is not one of pifuzz's own packages "
-                   f"({', '.join(BUILTIN_PREFIXES)}), not under an allowed prefix"
+                   f"({', '.join(BUILTIN_PREFIXES)}) nor under a prefix you allow"
                    + (f" ({', '.join(prefixes)})" if prefixes else "")
                    + (", and no such .py file lies in the spec's folder"
                       if trust.spec_root else ""))
@@ -424,13 +422,16 @@ def resolve(target: str, role: Role, trust: Trust, recorded_sha256: str | None =
             why = ("the campaign records no spec that is still on disk, so no file is "
                    "trusted beside one")
         elif trust.origin == "record":
-            why = f"it lies outside the folder of the campaign's spec ({trust.spec_root})"
+            why = (f"it lies outside the folder of the campaign's spec ({trust.spec_root}), "
+                   "and a campaign may name only code beside its spec")
         elif trust.spec_root is None:
             why = "a file named here is trusted only beside a spec, and there is none"
         elif os.path.isabs(file):
-            why = "it names Python code by an absolute path, outside the spec's folder"
+            why = ("it names Python code by an absolute path; a spec may name only files "
+                   "inside its own folder, by a relative path")
         elif ".." in Path(file).parts:
-            why = "it names Python code outside the spec's folder (by '..')"
+            why = ("it names Python code outside the spec's folder (by '..'); a spec may "
+                   "name only files inside its own folder")
         else:
             why = "the file resolves outside the spec's folder"
         shown = file if os.path.isabs(file) else os.path.normpath(

@@ -67,7 +67,7 @@ class _StopNow(BaseException):
 
 def fail(message: str) -> typer.Exit:
     # Escaped: messages quote paths and settings such as `[tool.pifuzz]`, not markup.
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     return typer.Exit(2)
 
 

@@ -23,7 +23,14 @@ from typing import Any
 from pifuzz_dsl import trust
 from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
 from pifuzz_dsl.engine.adapter import EnvAdapter
-from pifuzz_dsl.engine.store import CAMPAIGN_FILE, IR_FILE
+from pifuzz_dsl.engine.store import (
+    BUGS_FILE,
+    CAMPAIGN_FILE,
+    ERRORS_FILE,
+    IR_FILE,
+    POOL_FILE,
+    SUMMARY_FILE,
+)
 from pifuzz_dsl.inputs import InputFileError, read_input_file
 
 MAX_SPEC_BYTES = 4 * 1024 * 1024
@@ -334,6 +341,11 @@ def read_campaign(root: Path) -> dict[str, Any]:
         raise LoadError(f"{root}: no such campaign folder")
     if not meta_path.exists():
         raise LoadError(f"{root} holds no campaign (no {CAMPAIGN_FILE})")
+    for name in (IR_FILE, POOL_FILE, BUGS_FILE, ERRORS_FILE, SUMMARY_FILE):
+        # Records are read line by line elsewhere: a FIFO there would block for ever.
+        path = root / name
+        if os.path.lexists(path) and not path.is_file():
+            raise LoadError(f"{path}: not a regular file; a campaign's records must be files")
     data = read_input(meta_path, "campaign file", MAX_CAMPAIGN_BYTES)
     try:
         meta = json.loads(data.decode("utf-8"))

@@ -3,6 +3,7 @@ never a traceback, and never writes a campaign folder."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -83,8 +84,14 @@ def case_args(name: str, tmp: Path, ir: dict) -> tuple[list[str], str]:
         path = write_ir(tmp, ir, lambda d: d.pop("operators"), rehash=True)
         return [str(path), *new], "malformed IR"
     if name == "adapter outside the allow-list":
-        path = write_ir(tmp, ir, lambda d: d["adapter"].update(target="os.path:join"), True)
-        return [str(path), *new], "not in the allowed prefixes"
+        def rebind(d: dict) -> None:  # a consistent forgery: the embedded spec source too
+            d["adapter"]["target"] = "os.path:join"
+            d["spec_source"] = d["spec_source"].replace(
+                "envs.highway.adapter:HighwayAdapter", "os.path:join")
+            d["spec_sha256"] = hashlib.sha256(d["spec_source"].encode()).hexdigest()
+
+        path = write_ir(tmp, ir, rebind, rehash=True)
+        return [str(path), *new], "is not one of pifuzz's own packages"
     if name == "policy spaces do not match":
         return [str(SPEC), "--policy", str(POLICIES / "cartpole_dqn.zip"), *new], "mismatch"
     if name == "missing policy":

@@ -480,6 +480,16 @@ def test_resume_refuses_a_fifo_campaign_record(lab: dict[str, Path]) -> None:
             phrases=("campaign.json: is a FIFO (named pipe), not a regular file",))
 
 
+@pytest.mark.parametrize("name", ["bugs.jsonl", "pool.jsonl"])
+def test_resume_refuses_a_fifo_among_the_records(
+    lab: dict[str, Path], campaign: Path, name: str
+) -> None:
+    (campaign / name).unlink()
+    os.mkfifo(campaign / name)
+    refused(lab["marker"], "fuzz", "--resume", campaign, "--quiet",
+            phrases=(f"{name}: not a regular file",))
+
+
 @pytest.mark.parametrize("nested", [False, True])
 def test_out_naming_a_file_is_refused_before_any_work(lab: dict[str, Path], nested: bool) -> None:
     spec = lab["specs"] / "plain.relax"
