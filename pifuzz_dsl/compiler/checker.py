@@ -298,6 +298,10 @@ class OpChecker:
                 dist = {"kind": "float", "lo": float(d.lo.value), "hi": float(d.hi.value),
                         "lo_open": False, "hi_open": False}
                 t = FloatType(lo=float(d.lo.value), hi=float(d.hi.value))
+            elif not -2**63 <= int(d.lo.value) <= int(d.hi.value) < 2**63 - 1:
+                self.err("RLX303", f"int range {self.text_of(d.pos)} does not fit in 64 bits, "
+                         "which sampling needs", d.pos)
+                return None
             else:
                 dist = {"kind": "int", "lo": int(d.lo.value), "hi": int(d.hi.value)}
                 t = IntType(lo=int(d.lo.value), hi=int(d.hi.value))
@@ -526,7 +530,10 @@ class OpChecker:
                 else:
                     change = Opaque("the clamp bounds lie inside the variable's domain, so "
                                     "clamping can move the value against the shift")
-                self.large_step(shift.abs().hi, dom, e, key)
+                # the clamp can move the value further than the shift: to `hi` from above
+                # it, or to `lo` from below it
+                self.large_step(max(shift.abs().hi, dom.hi - hi_i.lo, lo_i.hi - dom.lo, 0),
+                                dom, e, key)
             clamp_ok = True
         self.prove(change, key, dom, e.pos)
         self.pending_bounds(vti.interval, dom, key, e.pos, clamp=clamp_ok)
@@ -582,6 +589,26 @@ class OpChecker:
                      f"on `{key}`), but an operation declared `{kind}` must make it {want}", pos,
                      help="reverse the effect, or declare the operation as "
                      f"`{'unrelax' if kind == 'relax' else 'relax'}`")
+
+    def prove_elements(self, delta: int, coll_key: str, pos: ast.Pos | None) -> None:
+        """An entry on the elements' values (``higher cars[*].speed``) compares sets by
+        matching elements: an added element has no partner, so the set gets harder under
+        it whatever its values, and a removed one leaves a set that is easier."""
+        if self.op.unchecked:
+            return
+        v = "harder" if delta > 0 else "easier"
+        want = "easier" if self.op.direction == "relax" else "harder"
+        if v == want:
+            return
+        for key in self.harder:
+            if key.startswith(coll_key + "[*]"):
+                what = "adding an element to" if delta > 0 else "removing an element from"
+                self.err("RLX401", f"{what} `{coll_key}` makes the state {v} by the "
+                         f"`harder when` entry on `{key}` (a set with one more element has "
+                         f"one more value to rank), but a {self.op.direction} must make it "
+                         f"{want}", pos, help=f"drop the entry on `{key}`, or declare the "
+                         f"operation `{'unrelax' if want == 'easier' else 'relax'}`")
+                return
 
     def large_step(self, step: float, dom: Interval, e: Any, key: str) -> None:
         """RLX503 counts what one application does: an effect inside loops runs once per
@@ -686,6 +713,7 @@ class OpChecker:
         self.info.effects.append(EffectInfo(coll_key or "?", e.pos, None, False, "remove",
                                             seq=self.seq))
         self.prove(Count(-1), coll_key or "?", None, e.pos)
+        self.prove_elements(-1, coll_key or "?", e.pos)
         return {"k": "remove", "name": e.name, "coll": sym.coll_ir, "src": src(self.file, e.pos)}
 
     def add(self, e: ast.AddEffect) -> dict[str, Any] | None:
@@ -750,6 +778,7 @@ class OpChecker:
                                             seq=self.seq, reads=frozenset(all_reads)))
         self.writes.append((self.seq, ti.key or "?"))
         self.prove(Count(+1), ti.key or "?", None, e.pos)
+        self.prove_elements(+1, ti.key or "?", e.pos)
         return {"k": "add", "coll": coll_ir, "fields": fields_ir, "checks": checks,
                 "max_size": ti.type.max_size, "bind": e.bind, "src": src(self.file, e.pos)}
 

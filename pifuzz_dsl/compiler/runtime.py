@@ -403,9 +403,16 @@ def _stmt(ir: dict[str, Any]) -> _Stmt:
             # toward and away share the formula; the factor's domain makes the difference
             base, factor = _expr(ir["base"]), _expr(ir["factor"])
 
+            toward = ir["mode"] == "toward"
+
             def new(v: View, loc: dict[str, Any]) -> Any:
-                b, f = base(v, loc), factor(v, loc)
-                return b + f * (get(v, loc) - b)
+                b, f, x = base(v, loc), factor(v, loc), get(v, loc)
+                y = b + f * (x - b)
+                # Rounding can put y one step beyond x (toward) or short of it (away); the
+                # proof says "no farther from b" / "no closer", so keep what it proved.
+                if toward:
+                    return min(max(y, min(b, x)), max(b, x))
+                return max(y, x) if x >= b else min(y, x)
 
         def write(v: View, loc: dict[str, Any], run: _Run) -> None:
             put(v, loc, check(new(v, loc)))
