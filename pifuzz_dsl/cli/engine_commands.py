@@ -337,6 +337,7 @@ def fuzz(
             else:
                 policy_source, policy_gate = policy, trust.Trust()
             plan = plan_resume(resume, spec, allowed)
+            check_records(resume, plan.meta, plan.loaded.compiled)  # before any work
             recorded = plan.meta["options"]
             if alpha is None:
                 alpha = recorded.get("alpha")
@@ -392,7 +393,6 @@ def fuzz(
                 hint = "skip a check with --skip-check NAME, or all with --no-preflight"
                 raise CampaignError("; ".join(p.render() for p in problems) + f" ({hint})")
         if resume is not None:
-            check_records(resume, plan.meta, compiled)
             store, records = CampaignStore.reopen(resume, lock)
             notes = [*records["notes"], *remember_limits(
                 resume, plan.meta, options, records, pool_size, time_limit)]
