@@ -90,7 +90,9 @@ def _code_of(path: Path) -> str:
 
 def _severity(code: str, paths: list[Path]) -> str:
     if code in DYNAMIC_CODES:  # the simulator's verdict; compiling the fixture shows nothing
-        return "warning (`--dynamic`)"
+        from pifuzz_dsl.engine.dynamic_lint import SEVERITIES
+
+        return f"{SEVERITIES[code]} (`--dynamic`)"
     sev = set()
     for p in paths:
         sev |= {d.severity for d in compile_path(p, display=p.name).bag.items if d.code == code}

@@ -75,11 +75,12 @@ def lint(
     strict: Annotated[bool, typer.Option("--strict", help="Exit 1 on warnings too.")] = False,
     allow: AllowOpt = None,
     dynamic: Annotated[bool, typer.Option(
-        "--dynamic", help="Also test each operation in the simulator (Definition 2): "
-        "RLX801 where actions that win from the harder state fail from the easier one.")]
+        "--dynamic", help="Also run each operation on sampled states: the `harder when` "
+        "order on the concrete states (RLX802), faults (RLX803), Definition 2 in the "
+        "simulator (RLX801, RLX804, RLX805 notes).")]
     = False,
     policy: Annotated[str | None, typer.Option(
-        "--policy", "-p", help="--dynamic: the policy whose runs are replayed "
+        "--policy", "-p", help="--dynamic: the policy under test, a witness on easier states "
         "(default: the spec's policy, if it loads).")] = None,
     samples: Annotated[int, typer.Option(
         "--samples", help="--dynamic: sampled states per spec.")] = 30,

@@ -66,11 +66,18 @@ CODES: dict[str, str] = {
     "RLX701": "unused parameter",
     "RLX702": "unused bound variable (pick, loop or `as`)",
     "RLX703": "`harder when` entry that no operation changes",
-    "RLX801": "`lint --dynamic`: in the simulator the operation does not go the direction "
-    "it claims (Definition 2 counterexample)",
+    "RLX801": "`lint --dynamic`: a state the operation calls easier is proven unsolvable "
+    "under a seed its harder state is won under (Definition 2 counterexample)",
+    "RLX802": "`lint --dynamic`: on a concrete state the operation goes against the spec's "
+    "own `harder when` order, or leaves the declared state",
+    "RLX803": "`lint --dynamic`: applying the operation raised or did not finish in time",
+    "RLX804": "`lint --dynamic`: an `unrelax` turned a solvable state unsolvable (its guards "
+    "do not keep failures avoidable)",
+    "RLX805": "`lint --dynamic`: pairs no witness was found for within the budget (not "
+    "confirmed, not refuted)",
 }
 
-DYNAMIC_CODES = frozenset({"RLX801"})
+DYNAMIC_CODES = frozenset({"RLX801", "RLX802", "RLX803", "RLX804", "RLX805"})
 """Codes only ``lint --dynamic`` reports (it runs the simulator); the static compiler
 never does, so their fixtures live in ``tests/fixtures/specs/dynamic/``."""
 

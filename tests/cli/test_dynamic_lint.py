@@ -111,7 +111,7 @@ def test_definition_2_counterexample_is_an_error_with_a_reproducer(tmp_path: Pat
 def test_wrong_direction_in_the_declared_order_needs_no_rollout(tmp_path: Path) -> None:
     r, diags, report = dynamic(tmp_path, UNCHECKED, samples=3)
     assert r.exit_code == 1, r.output
-    assert codes_at(diags) == {("RLX802", "error", 19, 7)}
+    assert codes_at(diags) == {("RLX802", "error", 20, 7)}
     op = ops(report)["move_surface"]
     assert op["wrong_direction"] == op["applications"] == 3
     assert op["order"] == {"harder": 3} and op["pairs"] == 0  # no pair, no rollout
@@ -122,7 +122,7 @@ def test_wrong_direction_in_the_declared_order_needs_no_rollout(tmp_path: Path) 
 def test_unrelax_that_makes_states_unsolvable_is_a_warning(tmp_path: Path) -> None:
     r, diags, report = dynamic(tmp_path, ROADBLOCK, samples=4)
     assert r.exit_code == 0, r.output  # a warning
-    assert codes_at(diags) == {("RLX804", "warning", 25, 9)}
+    assert codes_at(diags) == {("RLX804", "warning", 26, 9)}
     assert ops(report)["add_car_ahead"]["made_unsolvable"] > 0
     assert run("lint", "--dynamic", "--strict", "--samples", "4", ROADBLOCK).exit_code == 1
 
@@ -130,7 +130,7 @@ def test_unrelax_that_makes_states_unsolvable_is_a_warning(tmp_path: Path) -> No
 def test_an_operation_that_raises_is_reported_and_the_check_goes_on(tmp_path: Path) -> None:
     r, diags, report = dynamic(tmp_path, RAISING, *TOY, samples=12)
     assert r.exit_code == 1, r.output
-    assert codes_at(diags) == {("RLX803", "error", 23, 9)}
+    assert codes_at(diags) == {("RLX803", "error", 24, 9)}
     op = ops(report)["add_obstacle_behind"]
     assert op["raised"] > 0 and op["pairs"] > 0  # the other applications were still tried
     assert "HelperFault" in next(f["detail"] for f in report["findings"])
@@ -141,7 +141,7 @@ def test_an_operation_that_hangs_is_stopped_and_reported(tmp_path: Path,
     monkeypatch.setattr(dynamic_lint, "DEFAULT_LIMITS", dynamic_lint.Limits(apply_seconds=0.2))
     r, diags, report = dynamic(tmp_path, HANGING, *TOY, samples=12)
     assert r.exit_code == 1, r.output
-    assert codes_at(diags) == {("RLX803", "error", 23, 9)}
+    assert codes_at(diags) == {("RLX803", "error", 24, 9)}
     op = ops(report)["add_obstacle_behind"]
     assert op["timeouts"] == 1  # not applied again after its first hang
     assert report["seconds"] < 10
@@ -151,7 +151,7 @@ def test_pairs_nothing_can_settle_are_notes(tmp_path: Path) -> None:
     """No search: a wrong order shows only as pairs no witness was found for."""
     r, diags, report = dynamic(tmp_path, BLIND, *TOY, *GREEDY, "--strict", samples=10)
     assert r.exit_code == 0, r.output  # notes fail nothing, not even --strict
-    assert codes_at(diags) == {("RLX805", "note", 19, 7), ("RLX805", "note", 27, 9)}
+    assert codes_at(diags) == {("RLX805", "note", 20, 7), ("RLX805", "note", 28, 9)}
     op = ops(report)["add_obstacle_ahead"]
     assert op["not_confirmed"] > 0 and op["counterexample"] == 0
     (u, *_) = [u for u in report["not_confirmed"] if u["operation"] == "add_obstacle_ahead"]
