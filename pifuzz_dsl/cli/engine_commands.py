@@ -157,7 +157,8 @@ def fuzz(
         typer.Option(
             "--resume",
             help="Continue the stopped or killed campaign in this folder (same spec, policy "
-            "and seed); --pool-size is the total, --time-limit this session's.",
+            "and seed); --pool-size is the total, --time-limit this session's; without "
+            "them the campaign's own limits are kept (its time limit for all sessions).",
         ),
     ] = None,
     step_timeout: Annotated[
