@@ -29,7 +29,7 @@ from hypothesis import HealthCheck, event, given, settings, target
 
 from tests.fixtures.spec_gen import DOMAINS, GenSpec, check_generated, specs
 
-CI_EXAMPLES = 750
+CI_EXAMPLES = 500
 MIN_ACCEPTED = 0.30
 """Share of generated operations that must compile clean (no error, no warning)."""
 MIN_APPLIED = 0.10

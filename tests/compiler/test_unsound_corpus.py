@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from tests.fixtures.spec_gen import DOMAINS
-from tests.fixtures.spec_oracle import check_text
+from tests.fixtures.spec_oracle import check_text, strict_rejects
 
 CORPUS = Path(__file__).resolve().parents[1] / "fixtures" / "specs" / "unsound"
 FILES = sorted(CORPUS.glob("*.relax"))
@@ -37,12 +37,11 @@ def test_corpus_is_there() -> None:
 def test_unsound_spec_is_rejected_or_correct(path: Path) -> None:
     text = path.read_text(encoding="utf-8")
     domain = DOMAINS[re.search(r"^domain (\w+)", text, re.M).group(1)]
-    _result, report = check_text(text, domain, f"tests/fixtures/specs/unsound/{path.name}",
-                                 strict_file=True, n_states=N_STATES,
-                                 seeds_per_state=SEEDS_PER_STATE, limit_s=1.0)
-    rejected = not report.accepted
-    if rejected:
-        return
+    result, report = check_text(text, domain, f"tests/fixtures/specs/unsound/{path.name}",
+                                strict_file=True, n_states=N_STATES,
+                                seeds_per_state=SEEDS_PER_STATE, limit_s=1.0)
+    if strict_rejects(result):
+        return  # rejected by `lint --strict`
     if re.search(r"^# expect: rejected$", text, re.M):
         pytest.fail(f"{path.name}: `lint --strict` accepts it; its header says it must be "
                     "rejected")
