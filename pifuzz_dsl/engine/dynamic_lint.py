@@ -403,8 +403,9 @@ class _Checker:
                 return _Attempt("raised", detail=f"the `harder when` order cannot be "
                                 f"evaluated on the candidate: {exc}")
             if not direction_holds(op.direction, relation):
+                than = "with" if relation == "incomparable" else "than"
                 return _Attempt("wrong_direction", relation=relation,
-                                detail=f"the candidate is {relation} than its state in the "
+                                detail=f"the candidate is {relation} {than} its state in the "
                                 "spec's own `harder when` order")
         try:
             with deadline(self.limits.rollout_seconds):
@@ -648,7 +649,7 @@ def check_operations(
                or [*compiled.relaxations, *compiled.unrelaxations])
     for op in ops:
         report.tallies[op.name] = OperationTally(op.name, op.direction, op.source)
-    relaxations = [op for op in ops if op.direction == "relax"]
+    ops.sort(key=lambda op: op.direction != "relax")  # stable: relaxations first
     hung: set[str] = set()
     """Operations that timed out once: not applied again (each try would cost the limit)."""
 
@@ -663,23 +664,20 @@ def check_operations(
         except Exception as exc:
             report.notes.append(f"sample {i}: drawing a state raised {_describe(exc)}; skipped")
             continue
-        # unrelax also starts from relaxed states: pairs (unrelax(t), t) with t easier.
+        # An unrelax also starts from the sample's relaxations (the relax operations'
+        # own candidates, made first): pairs (unrelax(t), t) with t easier than s.
         starts = [base]
-        for j, op in enumerate(relaxations):
-            if op.name in hung:
-                continue
-            got = checker.attempt(op, base, generator(seed, "dynamic-lint", "start", i, j))
-            if got.status == "ok" and got.state is not None:
-                starts.append(got.state)
         for j, op in enumerate(ops):
             tally = report.tallies[op.name]
-            origins = [base] if op.direction == "relax" else starts
+            origins = [base] if op.direction == "relax" else list(starts)
             for m, x in enumerate(origins):
                 if op.name in hung:
                     break
                 t0 = time.perf_counter()
-                _one(checker, op, tally, i, j, m, x, seed, hung)
+                y = _one(checker, op, tally, i, j, m, x, seed, hung)
                 tally.seconds += time.perf_counter() - t0
+                if op.direction == "relax" and y is not None and y is not x:
+                    starts.append(y)
     for tally in report.tallies.values():
         tally.seconds = round(tally.seconds, 3)
     capped = sum(t.searches_capped for t in report.tallies.values())
@@ -692,8 +690,9 @@ def check_operations(
 
 
 def _one(checker: _Checker, op: Any, tally: OperationTally, i: int, j: int, m: int,
-         x: State, seed: int, hung: set[str]) -> None:
-    """One application of ``op`` to start state ``x`` of sample ``i``, and its pair."""
+         x: State, seed: int, hung: set[str]) -> State | None:
+    """One application of ``op`` to start state ``x`` of sample ``i``, and its pair;
+    the candidate, if the application made one in the declared direction."""
     report = checker.report
     tally.applications += 1
     got = checker.attempt(op, x, generator(seed, "dynamic-lint", "apply", i, j, m))
@@ -701,7 +700,7 @@ def _one(checker: _Checker, op: Any, tally: OperationTally, i: int, j: int, m: i
         tally.count(tally.order, got.relation)
     if got.status == "rejected":
         tally.count(tally.rejected, got.kind)
-        return
+        return None
     if got.status != "ok":
         counter = "timeouts" if got.status == "timeout" else got.status
         setattr(tally, counter, getattr(tally, counter) + 1)
@@ -709,16 +708,17 @@ def _one(checker: _Checker, op: Any, tally: OperationTally, i: int, j: int, m: i
             hung.add(op.name)
         report.findings.append(Finding(op.name, op.direction, op.source, got.status, i,
                                        got.detail, state=checker._json(x)))
-        return
+        return None
     y = got.state
     if y is x:
         tally.unchanged += 1
-        return
+        return y
     tally.pairs += 1
     harder, easier = (x, y) if op.direction == "relax" else (y, x)
     r = derive_seed(seed, "dynamic-lint", "seed", i, j, m)
     checker.pair(op, tally, i, r, harder, easier,
                  generator(seed, "dynamic-lint", "random", i, j, m))
+    return y
 
 
 # ---- what the user sees -------------------------------------------------------------------
