@@ -1,12 +1,17 @@
 """`pifuzz lint`, `pifuzz compile`, `pifuzz fmt`: the language's command-line face.
 
-Exit status: 0 clean, 1 when an error was reported (``lint --strict``: also a warning,
-``fmt --check``: a file would change), 2 on a usage error (missing file, bad option).
+Exit status: 0 clean, 1 when an error was reported (``lint --strict``: also a warning
+that no ``# pifuzz: allow`` suppresses, ``fmt --check``: a file would change), 2 on a
+usage error (bad option, or an input that is missing, not a regular file, or too large).
+Every file is read through ``inputs.read_input_file``, so a FIFO, a directory or
+``/dev/zero`` is refused at once instead of hanging; a bad input is reported and the
+other files are still processed, and the exit status is 2 at the end.
 """
 
 from __future__ import annotations
 
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import Annotated
 
@@ -19,7 +24,10 @@ from pifuzz_dsl.compiler.compile import (
     compile_path,
     display_name,
 )
+from pifuzz_dsl.inputs import InputFileError, read_input_file
 from pifuzz_dsl.language.diagnostics import FORMATS, Diagnostic, render
+from pifuzz_dsl.language.limits import MAX_SOURCE_BYTES
+from pifuzz_dsl.language.suppress import apply_suppressions
 
 FormatOpt = Annotated[
     str, typer.Option("--format", help=f"Diagnostics format: {', '.join(FORMATS)}.")
@@ -36,14 +44,18 @@ def _usage(msg: str) -> typer.Exit:
     return typer.Exit(2)
 
 
-def _check_inputs(paths: list[Path], fmt: str | None = None) -> None:
-    if fmt is not None and fmt not in FORMATS:
+def _check_format(fmt: str) -> None:
+    if fmt not in FORMATS:
         raise _usage(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
-    for p in paths:
-        if not p.exists():
-            raise _usage(f"{p}: no such file")
-        if not p.is_file():
-            raise _usage(f"{p}: not a file")
+
+
+def _bad_input(exc: InputFileError) -> None:
+    """Report an input that cannot be read; the command goes on with the other files."""
+    typer.echo(f"error: {exc}", err=True)
+
+
+def _by_position(d: Diagnostic) -> tuple[int, int, str, str]:
+    return (d.line, d.column, d.code, d.message)
 
 
 def _prefixes(extra: list[str] | None) -> tuple[str, ...]:
@@ -60,9 +72,29 @@ def _emit(diags: list[Diagnostic], fmt: str, sources: dict[str, str], err: bool)
             typer.echo(text, err=err)
 
 
-def _counts(diags: list[Diagnostic]) -> tuple[int, int]:
-    errors = sum(d.severity == "error" for d in diags)
-    return errors, len(diags) - errors
+def _counts(diags: list[Diagnostic]) -> tuple[int, int, int]:
+    """(errors, warnings, notes) among the diagnostics that are not suppressed."""
+    shown = [d for d in diags if not d.suppressed]
+    errors = sum(d.severity == "error" for d in shown)
+    notes = sum(d.severity == "note" for d in shown)
+    return errors, len(shown) - errors - notes, notes
+
+
+def _count_text(diags: list[Diagnostic], sep: str = " and ") -> str:
+    errors, warnings, notes = _counts(diags)
+    parts = [_plural(errors, "error"), _plural(warnings, "warning")]
+    if notes:
+        return f"{parts[0]}, {parts[1]}{sep}{_plural(notes, 'note')}"
+    return sep.join(parts)
+
+
+def _suppressed_text(diags: list[Diagnostic]) -> str:
+    """``; 3 suppressed (RLX503 x2, RLX701)``, or nothing when none was suppressed."""
+    counts = Counter(d.code for d in diags if d.suppressed)
+    if not counts:
+        return ""
+    codes = ", ".join(code if n == 1 else f"{code} x{n}" for code, n in sorted(counts.items()))
+    return f"; {sum(counts.values())} suppressed ({codes})"
 
 
 def _plural(n: int, word: str) -> str:
@@ -72,7 +104,8 @@ def _plural(n: int, word: str) -> str:
 def lint(
     specs: Annotated[list[Path], typer.Argument(help="The .relax files to check.")],
     fmt: FormatOpt = "full",
-    strict: Annotated[bool, typer.Option("--strict", help="Exit 1 on warnings too.")] = False,
+    strict: Annotated[bool, typer.Option(
+        "--strict", help="Exit 1 on warnings too (not on suppressed ones).")] = False,
     allow: AllowOpt = None,
     dynamic: Annotated[bool, typer.Option(
         "--dynamic", help="Also run each operation on sampled states: the `harder when` "
@@ -93,23 +126,27 @@ def lint(
 
     With --dynamic, each spec that compiles is also checked against its adapter's
     simulator; that is sampling, so passing it is evidence, not a proof."""
-    _check_inputs(specs, fmt)
+    _check_format(fmt)
     if dynamic and samples < 1:
         raise _usage("--samples must be at least 1")
     if dynamic and seed < 0:
         raise _usage("--seed must be non-negative")
-    diags: list[Diagnostic] = []
+    diags: list[Diagnostic] = []  # suppressed ones included, marked
     sources: dict[str, str] = {}
     reports: dict[str, object] = {}
+    unreadable = 0
     for p in specs:
-        r = compile_path(p, allowed_prefixes=_prefixes(allow))
-        file_diags = r.bag.sorted()
+        try:
+            r = compile_path(p, allowed_prefixes=_prefixes(allow))
+        except InputFileError as exc:
+            _bad_input(exc)
+            unreadable += 1
+            continue
+        extra: list[Diagnostic] = []
         if dynamic:
-            file_diags = sorted(
-                file_diags + _dynamic(p, r, policy, samples, seed, allow, fmt, reports),
-                key=lambda d: (d.line, d.column, d.code, d.message),
-            )
-        diags += file_diags
+            extra = _dynamic(p, r, policy, samples, seed, allow, fmt, reports)
+            extra = apply_suppressions(r.bag, r.suppressions, extra=extra)
+        diags += sorted(r.bag.items + r.bag.suppressed + extra, key=_by_position)
         sources[r.file] = r.text or ""
     if dynamic and out is not None:
         import json
@@ -119,13 +156,16 @@ def lint(
         except OSError as exc:
             raise _usage(f"{out}: cannot write: {exc.strerror or exc}") from None
     _emit(diags, fmt, sources, err=False)
-    errors, warnings = _counts(diags)
-    if fmt in ("full", "concise"):
-        if diags:
-            typer.echo(f"\nFound {_plural(errors, 'error')} and {_plural(warnings, 'warning')} "
-                       f"in {_plural(len(specs), 'file')}.")
+    errors, warnings, notes = _counts(diags)
+    checked = _plural(len(specs) - unreadable, "file")
+    if fmt in ("full", "concise") and len(specs) > unreadable:
+        if errors or warnings or notes:
+            typer.echo(f"\nFound {_count_text(diags)} in {checked}{_suppressed_text(diags)}.")
         else:
-            typer.echo(f"All checks passed ({_plural(len(specs), 'file')}).")
+            typer.echo(f"All checks passed ({checked}){_suppressed_text(diags)}.")
+    if unreadable:
+        typer.echo(f"{_plural(unreadable, 'file')} could not be read.", err=True)
+        raise typer.Exit(2)
     if errors or (strict and warnings):
         raise typer.Exit(1)
 
@@ -137,6 +177,7 @@ def _dynamic(path: Path, r: CompileResult, policy: str | None, samples: int, see
     from pifuzz_dsl.compiler import runtime
     from pifuzz_dsl.engine import dynamic_lint
     from pifuzz_dsl.engine.loading import LoadError, instantiate_adapter
+    from pifuzz_dsl.trust import for_spec_file
 
     err = fmt not in ("full", "concise")
     if r.ir is None:
@@ -148,7 +189,7 @@ def _dynamic(path: Path, r: CompileResult, policy: str | None, samples: int, see
         return []
     try:
         adapter = instantiate_adapter(compiled.adapter, compiled.adapter_kwargs,
-                                      _prefixes(allow))
+                                      for_spec_file(_prefixes(allow), path))  # trust rule
     except LoadError as exc:  # e.g. a schema-only binding: the static result stands
         typer.echo(f"{r.file}: not checked dynamically: {exc}", err=True)
         return []
@@ -173,8 +214,11 @@ def _dynamic_policy(policy: str | None, compiled: object, path: Path, adapter: o
                     file: str) -> tuple[object | None, str | None]:
     """The explicit --policy must load; the spec's own policy is used if it loads (a
     missing file is a note, not an error: the check still has random and searched runs)."""
+    from pifuzz_dsl.engine.loading import spec_trust
     from pifuzz_dsl.policies import PolicyLoadError, load_policy
 
+    # The trust rule: --policy is the user's; code the spec names loads only from its folder.
+    gate = None if policy is not None else spec_trust(path, flags="lint")
     source = policy
     if source is None and getattr(compiled, "policy", None):
         candidate = Path(compiled.policy)  # type: ignore[attr-defined]
@@ -185,7 +229,7 @@ def _dynamic_policy(policy: str | None, compiled: object, path: Path, adapter: o
         return None, None
     try:
         loaded = load_policy(source, adapter.observation_space,  # type: ignore[attr-defined]
-                             adapter.action_space)  # type: ignore[attr-defined]
+                             adapter.action_space, gate=gate)  # type: ignore[attr-defined]
     except PolicyLoadError as exc:
         if policy is not None:
             raise _usage(f"--policy: {exc}") from None
@@ -207,15 +251,16 @@ def compile_cmd(
     allow: AllowOpt = None,
 ) -> None:
     """Compile a .relax spec to versioned JSON IR; prints a one-line summary."""
-    _check_inputs([spec], fmt)
-    r: CompileResult = compile_path(spec, allowed_prefixes=_prefixes(allow))
-    diags = r.bag.sorted()
+    _check_format(fmt)
+    try:
+        r: CompileResult = compile_path(spec, allowed_prefixes=_prefixes(allow))
+    except InputFileError as exc:
+        raise _usage(str(exc)) from None
+    diags = sorted(r.bag.items + r.bag.suppressed, key=_by_position)
     if diags:
         _emit(diags, fmt, {r.file: r.text or ""}, err=True)
     if r.ir is None:
-        errors, warnings = _counts(diags)
-        typer.echo(f"{r.file}: not compiled ({_plural(errors, 'error')}, "
-                   f"{_plural(warnings, 'warning')})", err=True)
+        typer.echo(f"{r.file}: not compiled ({_count_text(diags, sep=', ')})", err=True)
         raise typer.Exit(1)
     out = output or default_output(spec)
     try:
@@ -243,23 +288,41 @@ def fmt_cmd(
     """Rewrite .relax specs in the canonical layout (comments are kept)."""
     from pifuzz_dsl.language.formatter import format_source
 
-    _check_inputs(specs, fmt)
-    changed, failed = [], False
+    _check_format(fmt)
+    changed, failed, unusable = [], False, 0
     for p in specs:
         name = display_name(p)
-        result = format_source(p.read_bytes(), name)
+        try:
+            data = read_input_file(p, what="spec", max_bytes=MAX_SOURCE_BYTES)
+        except InputFileError as exc:
+            _bad_input(exc)
+            unusable += 1
+            continue
+        result = format_source(data, name)
+        if result.error is not None:
+            typer.echo(f"error: {name}: not formatted, the file is left as it is: "
+                       f"{result.error} (a bug in `pifuzz fmt`; please report it)", err=True)
+            failed = True
+            continue
         if result.text is None:
             _emit(result.diagnostics, fmt, {name: result.source or ""}, err=True)
             failed = True
             continue
         if result.text != result.source:
-            changed.append(name)
             if not check:
-                p.write_text(result.text, encoding="utf-8")
+                try:
+                    p.write_bytes(result.text.encode("utf-8"))
+                except OSError as exc:
+                    typer.echo(f"error: {p}: cannot write: {exc.strerror or exc}", err=True)
+                    unusable += 1
+                    continue
+            changed.append(name)
     for name in changed:
         typer.echo(f"{'would reformat' if check else 'reformatted'} {name}")
-    if not changed and not failed:
+    if not changed and not failed and not unusable:
         typer.echo(f"{_plural(len(specs), 'file')} already formatted")
+    if unusable:
+        raise typer.Exit(2)
     if failed or (check and changed):
         raise typer.Exit(1)
 

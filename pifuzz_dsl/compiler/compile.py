@@ -19,9 +19,17 @@ from pifuzz_dsl.compiler.checker import OpChecker, OpInfo
 from pifuzz_dsl.compiler.lints import lint_ops
 from pifuzz_dsl.compiler.monotone import Entry
 from pifuzz_dsl.compiler.settings import Settings, check_settings
+from pifuzz_dsl.inputs import describe_size, read_input_file
 from pifuzz_dsl.language import ast
-from pifuzz_dsl.language.diagnostics import DiagnosticBag
+from pifuzz_dsl.language.diagnostics import DYNAMIC_CODES, DiagnosticBag
+from pifuzz_dsl.language.limits import MAX_SOURCE_BYTES
 from pifuzz_dsl.language.parser import decode_source, parse_source
+from pifuzz_dsl.language.suppress import (
+    Suppression,
+    apply_suppressions,
+    find_suppressions,
+    report_malformed,
+)
 from pifuzz_dsl.schema import (
     BoolType,
     FieldType,
@@ -47,6 +55,9 @@ class CompileResult:
     ir: dict[str, Any] | None = None
     spec: ast.Spec | None = None
     ops: list[OpInfo] = field(default_factory=list)
+    suppressions: list[Suppression] = field(default_factory=list)
+    """The spec's ``# pifuzz: allow`` comments; ``lint --dynamic`` applies them to its own
+    diagnostics too."""
 
     @property
     def ok(self) -> bool:
@@ -74,14 +85,23 @@ def display_name(path: str | Path) -> str:
 
 def compile_path(path: str | Path, display: str | None = None,
                  allowed_prefixes: tuple[str, ...] = DEFAULT_ALLOWED_PREFIXES) -> CompileResult:
+    """Compile the spec file ``path``. Raises ``inputs.InputFileError`` (an ``OSError``)
+    when it is missing, not a regular file (a directory, a FIFO, a device) or larger than
+    ``MAX_SOURCE_BYTES``; everything wrong *inside* the file is a diagnostic."""
     name = display if display is not None else display_name(path)
-    data = Path(path).read_bytes()
+    data = read_input_file(path, what="spec", max_bytes=MAX_SOURCE_BYTES)
     return compile_bytes(data, name, allowed_prefixes)
 
 
 def compile_bytes(data: bytes, file: str,
                   allowed_prefixes: tuple[str, ...] = DEFAULT_ALLOWED_PREFIXES) -> CompileResult:
     bag = DiagnosticBag(file=file)
+    if len(data) > MAX_SOURCE_BYTES:
+        bag.error("RLX107", f"the spec is {describe_size(len(data))}; a spec may be at most "
+                  f"{describe_size(MAX_SOURCE_BYTES)}", ast.Pos(line=1, column=1, end_line=1,
+                                                                end_column=2),
+                  help="split it into several specs")
+        return CompileResult(file, None, bag)
     text = decode_source(data, bag)
     if text is None:
         return CompileResult(file, None, bag)
@@ -97,13 +117,26 @@ def compile_bytes(data: bytes, file: str,
 def compile_text(text: str, file: str = "<spec>",
                  allowed_prefixes: tuple[str, ...] = DEFAULT_ALLOWED_PREFIXES,
                  bag: DiagnosticBag | None = None, sha: str | None = None) -> CompileResult:
+    """Compile ``text``. Positions are lines and columns of ``text`` as ``str.splitlines``
+    splits it, whatever its line breaks (``language.lines``)."""
     bag = bag or DiagnosticBag(file=file)
     sha = sha or hashlib.sha256(text.encode("utf-8")).hexdigest()
     spec, bag = parse_source(text, file, bag)
     result = CompileResult(file, text, bag, spec=spec)
     if spec is None:
         return result
-    _Compiler(spec, text, bag, allowed_prefixes, sha, result).run()
+    try:
+        _Compiler(spec, text, bag, allowed_prefixes, sha, result).run()
+    except RecursionError:
+        # Last resort: the parser's depth limit keeps trees shallow enough for every
+        # phase, so this means a phase recursed far more than once per level.
+        result.ir = None
+        bag.error("RLX106", "the spec nests too deeply to be checked", spec.pos,
+                  help="nest expressions, types and loops less deeply")
+    suppressions, malformed = find_suppressions(spec)
+    report_malformed(bag, malformed)
+    apply_suppressions(bag, suppressions, not_judged=DYNAMIC_CODES)
+    result.suppressions = suppressions
     return result
 
 
@@ -169,7 +202,11 @@ class _Compiler:
                 bag.error("RLX205", f"operation `{op.name}` is declared twice", op.name_pos)
                 continue
             names[op.name] = op
-            infos.append(OpChecker(op, variables, helpers, harder, bag, self.lines).run())
+            try:
+                infos.append(OpChecker(op, variables, helpers, harder, bag, self.lines).run())
+            except RecursionError:  # last resort, see compile_text
+                bag.error("RLX106", f"operation `{op.name}` nests too deeply to be checked",
+                          op.name_pos, help="nest expressions and loops less deeply")
         lint_ops(infos, harder_items, domain.pos if domain else None, bag)
         settings = check_settings(fuzz_blocks[:1], bag)
         self.result.ops = infos

@@ -87,10 +87,10 @@ class Unary(Node):
 
 
 class Binary(Node):
-    """``left op right``. ``balanced`` marks the inner nodes of a long flat chain
-    (``a + b + ... + z`` past ``limits.BALANCE_AFTER`` terms) that the parser grouped as a
-    balanced tree, so that nothing downstream recurses once per term; the formatter prints
-    such a chain flat again."""
+    """``left op right``. ``balanced`` marks the inner nodes (below the chain's own,
+    unmarked, top node) of a long flat chain (``a + b + ... + z`` past
+    ``limits.BALANCE_AFTER`` terms) that the parser grouped as a balanced tree, so that
+    nothing downstream recurses once per term; the formatter prints such a chain flat."""
 
     kind: Literal["binary"] = "binary"
     op: Literal["+", "-", "*", "/", "and", "or"]

@@ -1,12 +1,17 @@
 """Diagnostics: what every phase reports, and the renderers the CLI prints them with.
 
-A diagnostic carries a stable code (``RLX1xx`` syntax, ``RLX2xx`` names/types, ``RLX3xx``
-bounds, ``RLX4xx`` monotonicity, ``RLX5xx`` guards and safety lint, ``RLX6xx`` settings,
-``RLX7xx`` unused declarations, ``RLX8xx`` the dynamic check of ``lint --dynamic``), a
-severity, a 1-based position and an optional help
-line. Renderers: ``concise`` (one line each, like ruff), ``full`` (with a caret frame
-and the help line, like rustc), ``json``, ``sarif`` (2.1.0) and ``github`` (workflow
-commands, so CI annotates the diff).
+A diagnostic carries a stable code (``RLX1xx`` syntax and limits, ``RLX2xx`` names/types,
+``RLX3xx`` bounds, ``RLX4xx`` monotonicity, ``RLX5xx`` guards and safety lint, ``RLX6xx``
+settings, ``RLX7xx`` unused declarations and suppressions, ``RLX8xx`` the dynamic check of
+``lint --dynamic``), a severity (``error``, ``warning`` or ``note``), a 1-based position
+and an optional help line. Renderers: ``concise`` (one line each, like ruff), ``full``
+(with a caret frame and the help line, like rustc), ``json``, ``sarif`` (2.1.0) and
+``github`` (workflow commands, so CI annotates the diff).
+
+A warning or note that a ``# pifuzz: allow CODE`` comment covers is *suppressed*
+(``language.suppress``): it moves from ``DiagnosticBag.items`` to
+``DiagnosticBag.suppressed`` with ``suppressed=True``. The human formats never print it;
+``json`` and ``sarif`` list it, marked, so that a CI dashboard can show what was allowed.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
-Severity = Literal["error", "warning"]
+Severity = Literal["error", "warning", "note"]
 
 FORMATS = ("concise", "full", "json", "sarif", "github")
 
@@ -26,6 +31,10 @@ CODES: dict[str, str] = {
     "RLX103": "syntax error: unexpected character",
     "RLX104": "the file is not valid UTF-8 text",
     "RLX105": "duplicate or missing top-level declaration",
+    "RLX106": "nesting too deep (an expression, type or loop more than 200 levels deep)",
+    "RLX107": "file too large (more than 4 MiB)",
+    "RLX108": "string literal too long (more than 1024 characters)",
+    "RLX109": "too many operations (more than 10,000 in one spec)",
     "RLX201": "unknown name",
     "RLX202": "unknown field",
     "RLX203": "type error",
@@ -66,6 +75,7 @@ CODES: dict[str, str] = {
     "RLX701": "unused parameter",
     "RLX702": "unused bound variable (pick, loop or `as`)",
     "RLX703": "`harder when` entry that no operation changes",
+    "RLX704": "`# pifuzz: allow` that suppresses nothing (unused, unknown code, or an error)",
     "RLX801": "`lint --dynamic`: a state the operation calls easier is proven unsolvable "
     "under a seed its harder state is won under (Definition 2 counterexample)",
     "RLX802": "`lint --dynamic`: on a concrete state the operation goes against the spec's "
@@ -81,6 +91,10 @@ DYNAMIC_CODES = frozenset({"RLX801", "RLX802", "RLX803", "RLX804", "RLX805"})
 """Codes only ``lint --dynamic`` reports (it runs the simulator); the static compiler
 never does, so their fixtures live in ``tests/fixtures/specs/dynamic/``."""
 
+GENERATED_CODES = frozenset({"RLX107", "RLX109"})
+"""Codes whose trigger is too large to keep as a fixture file (a spec over 4 MiB, one with
+over 10,000 operations); ``tests/language/test_limits.py`` builds their inputs instead."""
+
 
 @dataclass(frozen=True)
 class Diagnostic:
@@ -93,6 +107,7 @@ class Diagnostic:
     end_column: int | None = None
     help: str | None = None
     file: str = "<spec>"
+    suppressed: bool = False
 
     def location(self) -> str:
         return f"{self.file}:{self.line}:{self.column}"
@@ -104,6 +119,8 @@ class DiagnosticBag:
 
     file: str = "<spec>"
     items: list[Diagnostic] = field(default_factory=list)
+    suppressed: list[Diagnostic] = field(default_factory=list)
+    """Warnings and notes a ``# pifuzz: allow`` comment covers; not in ``items``."""
 
     def add(
         self,
@@ -137,6 +154,9 @@ class DiagnosticBag:
     ) -> None:
         self.add(code, "warning", message, pos, help)
 
+    def note(self, code: str, message: str, pos: object | None, help: str | None = None) -> None:
+        self.add(code, "note", message, pos, help)
+
     @property
     def has_errors(self) -> bool:
         return any(d.severity == "error" for d in self.items)
@@ -162,8 +182,14 @@ def _frame(d: Diagnostic, source_lines: list[str]) -> list[str]:
 
 
 def render(diags: list[Diagnostic], fmt: str, sources: dict[str, str] | None = None) -> str:
-    """Render diagnostics of one or more files in the format ``fmt`` (see ``FORMATS``)."""
+    """Render diagnostics of one or more files in the format ``fmt`` (see ``FORMATS``).
+    Suppressed diagnostics appear, marked, in ``json`` and ``sarif`` only."""
     sources = sources or {}
+    if fmt == "json":
+        return json.dumps([asdict(d) for d in diags], indent=2, sort_keys=True)
+    if fmt == "sarif":
+        return json.dumps(_sarif(diags), indent=2, sort_keys=True)
+    diags = [d for d in diags if not d.suppressed]
     if fmt == "concise":
         return "\n".join(f"{d.location()}: {d.code} {d.message}" for d in diags)
     if fmt == "full":
@@ -177,19 +203,15 @@ def render(diags: list[Diagnostic], fmt: str, sources: dict[str, str] | None = N
                 lines.append(f"  = help: {d.help}")
             blocks.append("\n".join(lines))
         return "\n\n".join(blocks)
-    if fmt == "json":
-        return json.dumps([asdict(d) for d in diags], indent=2, sort_keys=True)
     if fmt == "github":
         out = []
         for d in diags:
-            kind = "error" if d.severity == "error" else "warning"
+            kind = {"error": "error", "note": "notice"}.get(d.severity, "warning")
             msg = d.message.replace("%", "%25").replace("\r", "%0D").replace("\n", "%0A")
             out.append(
                 f"::{kind} file={d.file},line={d.line},col={d.column},title={d.code}::{msg}"
             )
         return "\n".join(out)
-    if fmt == "sarif":
-        return json.dumps(_sarif(diags), indent=2, sort_keys=True)
     raise ValueError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
 
 
@@ -203,21 +225,23 @@ def _sarif(diags: list[Diagnostic]) -> dict:
             region["endLine"] = d.end_line
         if d.end_column:
             region["endColumn"] = d.end_column
-        results.append(
-            {
-                "ruleId": d.code,
-                "level": d.severity,
-                "message": {"text": d.message + (f" (help: {d.help})" if d.help else "")},
-                "locations": [
-                    {
-                        "physicalLocation": {
-                            "artifactLocation": {"uri": d.file},
-                            "region": region,
-                        }
+        result: dict = {
+            "ruleId": d.code,
+            "level": d.severity,
+            "message": {"text": d.message + (f" (help: {d.help})" if d.help else "")},
+            "locations": [
+                {
+                    "physicalLocation": {
+                        "artifactLocation": {"uri": d.file},
+                        "region": region,
                     }
-                ],
-            }
-        )
+                }
+            ],
+        }
+        if d.suppressed:
+            result["suppressions"] = [{"kind": "inSource", "justification":
+                                       f"# pifuzz: allow {d.code}"}]
+        results.append(result)
     return {
         "$schema": "https://json.schemastore.org/sarif-2.1.0.json",
         "version": "2.1.0",

@@ -6,6 +6,11 @@ they parse back to the same value. Comments are kept: a comment on its own line 
 before the declaration or statement that follows it, a trailing comment stays at the end
 of the line it was on (when two statements shared that line, it follows the first).
 The property tests pin ``parse(format(parse(x))) == parse(x)`` (positions ignored).
+
+``format_source`` also checks that on every run: it parses its own output and refuses
+(``FormatResult.error``, the file left as it is) unless the program and its comments
+come back unchanged, so that a formatter bug can never cost a user code. Every line
+break is written as ``\n``.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from typing import Any
 
 from pifuzz_dsl.language import ast
 from pifuzz_dsl.language.diagnostics import Diagnostic, DiagnosticBag
+from pifuzz_dsl.language.lines import normalize_newlines
 from pifuzz_dsl.language.parser import decode_source, parse_source
 
 INDENT = "  "
@@ -24,20 +30,43 @@ _PREC = {"or": 1, "and": 2, "not": 3, "compare": 4, "+": 5, "-": 5, "*": 6, "/":
 
 @dataclass
 class FormatResult:
+    """``source``: the text as read (line breaks as they were, so that a file with
+    ``\r\n`` counts as changed); ``text``: the formatted text, or ``None`` when the
+    source does not parse (``diagnostics``) or the formatter could not reproduce its
+    program (``error``)."""
+
     source: str | None
     text: str | None
     diagnostics: list[Diagnostic]
+    error: str | None = None
 
 
 def format_source(data: bytes | str, file: str = "<spec>") -> FormatResult:
     bag = DiagnosticBag(file=file)
-    text = data if isinstance(data, str) else decode_source(data, bag)
-    if text is None:
+    source = data if isinstance(data, str) else decode_source(data, bag)
+    if source is None:
         return FormatResult(None, None, bag.sorted())
+    text = normalize_newlines(source)
     spec, bag = parse_source(text, file, bag)
     if spec is None:
-        return FormatResult(text, None, bag.sorted())
-    return FormatResult(text, format_spec(spec), [])
+        return FormatResult(source, None, bag.sorted())
+    out = format_spec(spec)
+    problem = _verify(spec, out, file)
+    if problem is not None:
+        return FormatResult(source, None, [], error=problem)
+    return FormatResult(source, out, [])
+
+
+def _verify(spec: ast.Spec, out: str, file: str) -> str | None:
+    """Why ``out`` is not a faithful layout of ``spec``, or ``None`` when it is."""
+    again, _ = parse_source(out, file)
+    if again is None:
+        return "the formatted text does not parse"
+    if ast.strip_positions(again) != ast.strip_positions(spec):
+        return "the formatted text means a different program"
+    if [c.text for c in again.comments] != [c.text for c in spec.comments]:
+        return "the formatted text does not keep every comment"
+    return None
 
 
 def number(n: ast.Num) -> str:
@@ -66,6 +95,13 @@ def expr(e: Any, min_prec: int = 0) -> str:
         else:
             inner = expr(e.operand, _PREC["neg"])
             out, prec = f"-{inner}", _PREC["neg"]
+    elif isinstance(e, ast.Binary) and _is_balanced_chain(e):
+        prec = _PREC[e.op]
+        terms = _chain_terms(e)
+        first = terms[0]
+        same = isinstance(first, ast.Binary) and first.op == e.op
+        out = f" {e.op} ".join([expr(first, prec + 1 if same else prec),
+                                *(expr(t, prec + 1) for t in terms[1:])])
     elif isinstance(e, ast.Binary):
         prec = _PREC[e.op]
         out = f"{expr(e.left, prec)} {e.op} {expr(e.right, prec + 1)}"
@@ -79,6 +115,26 @@ def expr(e: Any, min_prec: int = 0) -> str:
     else:  # pragma: no cover - the union is closed
         raise TypeError(type(e).__name__)
     return f"({out})" if prec < min_prec else out
+
+
+def _is_balanced_chain(e: ast.Binary) -> bool:
+    """Whether ``e`` is the top of a chain the parser grouped as a balanced tree."""
+    return any(isinstance(c, ast.Binary) and c.balanced and c.op == e.op
+               for c in (e.left, e.right))
+
+
+def _chain_terms(top: ast.Binary) -> list[Any]:
+    """The terms of a balanced chain in source order: the nodes below ``top`` reached
+    through its ``balanced`` inner nodes (a term that is itself a chain is not one)."""
+    terms: list[Any] = []
+    todo: list[Any] = [top.right, top.left]
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.Binary) and node.balanced and node.op == top.op:
+            todo += [node.right, node.left]
+        else:
+            terms.append(node)
+    return terms
 
 
 def path(p: ast.Path) -> str:

@@ -197,8 +197,10 @@ def _nesting_error(node: Any) -> SpecSyntaxError:
 
 def _balance(chain: _Chain) -> None:
     """Regroup a long chain's terms as a balanced tree under its head node, in place (the
-    head is the node its parent holds). Every inner node is marked ``balanced`` so the
-    formatter prints the chain flat again, which parses back to this same tree."""
+    head is the node its parent holds). The inner nodes (not the head, nor the terms) are
+    marked ``balanced``: the formatter prints a node with such children as one flat chain
+    again, which parses back to this same tree, and a term that is itself a balanced
+    chain (parenthesised in the source) keeps its parentheses."""
     terms, op = chain.terms, chain.op
 
     def group(lo: int, hi: int) -> Any:  # terms[lo:hi]; recursion is only log2(n) deep
@@ -211,7 +213,7 @@ def _balance(chain: _Chain) -> None:
     n = len(terms)
     mid = (n + 1) // 2
     head = chain.head
-    head.left, head.right, head.balanced = group(0, mid), group(mid, n), True
+    head.left, head.right = group(0, mid), group(mid, n)
 
 
 class _ToAst:
@@ -278,7 +280,7 @@ class _ToAst:
             if too_deep is not None and isinstance(value, ast.Node) and (
                     _category(value) != _category(too_deep)):
                 raise _nesting_error(too_deep)
-            if depth > MAX_DEPTH:
+            if depth > MAX_DEPTH and isinstance(value, ast.Node):
                 # report the outermost node of the too-deep expression (or type, or
                 # statement): it is the last one built before a node of another kind
                 too_deep = value

@@ -106,7 +106,7 @@ def test_lint_missing_file_exits_2_with_message(tmp_path: Path) -> None:
 def test_lint_directory_exits_2(tmp_path: Path) -> None:
     r = run("lint", str(tmp_path))
     assert r.exit_code == 2
-    assert "not a file" in r.output
+    assert "is a directory, not a regular file" in r.output
     _no_traceback(r)
 
 

@@ -17,7 +17,14 @@ from pathlib import Path
 import pytest
 
 from pifuzz_dsl.compiler.compile import CompileResult, canonical_json, compile_path
-from pifuzz_dsl.language.diagnostics import CODES, DYNAMIC_CODES, FORMATS, Diagnostic, render
+from pifuzz_dsl.language.diagnostics import (
+    CODES,
+    DYNAMIC_CODES,
+    FORMATS,
+    GENERATED_CODES,
+    Diagnostic,
+    render,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 BROKEN_DIR = ROOT / "tests" / "fixtures" / "specs" / "broken"
@@ -59,9 +66,11 @@ def test_corpora_are_not_empty() -> None:
 def test_every_code_has_a_broken_file() -> None:
     """A code nobody can trigger from a file is either dead or untested. Codes only
     `lint --dynamic` reports have theirs under dynamic/ (tests/cli/test_dynamic_lint.py
-    runs them): the static compiler must not report them."""
+    runs them): the static compiler must not report them. The limits whose trigger is too
+    big to keep as a file (GENERATED_CODES) are tested in test_limits.py."""
     covered = {_code_of(p) for p in BROKEN}
-    assert covered == set(CODES) - DYNAMIC_CODES, sorted((set(CODES) - DYNAMIC_CODES) ^ covered)
+    stored = set(CODES) - DYNAMIC_CODES - GENERATED_CODES
+    assert covered == stored, sorted(stored ^ covered)
     dynamic = ROOT / "tests" / "fixtures" / "specs" / "dynamic"
     for code in DYNAMIC_CODES:
         for kind in ("broken", "fixed"):
@@ -78,7 +87,7 @@ def test_broken_file_reports_its_code(path: Path) -> None:
     for d in diags:
         assert re.fullmatch(r"RLX\d{3}", d.code)
         assert d.code in CODES
-        assert d.severity in ("error", "warning")
+        assert d.severity in ("error", "warning", "note")
         assert d.line >= 1 and d.column >= 1
         assert d.line <= n_lines + 1
         assert d.file == path.relative_to(ROOT).as_posix()

@@ -52,7 +52,7 @@ def check_result(r: CompileResult, n_lines: int) -> None:
     for d in diags:
         assert _CODE.fullmatch(d.code), d.code
         assert d.code in CODES, d.code
-        assert d.severity in ("error", "warning")
+        assert d.severity in ("error", "warning", "note")
         assert 1 <= d.line <= n_lines + 1, (d.code, d.line, n_lines)
         assert d.column >= 1, (d.code, d.column)
         if lines is not None and d.line <= len(lines):
