@@ -301,8 +301,9 @@ def _check_sha(role: Role, target: str, trust: Trust, file: str, data: bytes,
                          "code changed since the campaign, so it is not imported "
                          f"({SECURITY_DOC})")
     elif recorded and digest != recorded:
-        raise _error(trust, f"{role} {target!r}: {file} has sha256 "
-                         f"{digest[:12]}…, not the expected {recorded[:12]}…; not imported")
+        raise _error(trust, f"{role} {target!r}: {file} has sha256 {digest[:12]}…, which "
+                     f"differs from the campaign's recorded {recorded[:12]}…: not the code "
+                     "the campaign ran, so it is not imported")
     return digest
 
 
@@ -381,8 +382,13 @@ def resolve(target: str, role: Role, trust: Trust, recorded_sha256: str | None =
     prefixes += project.adapter_prefixes if role == "adapter" else project.policy_prefixes
 
     if trust.origin == "command-line":  # rule (b): the user typed this very source
-        if module is not None:
+        if module is not None and recorded_sha256 is None:
             return Resolved(target, "named", module, attr)
+        if module is not None:  # e.g. --resume --policy mod:fn: the campaign's hash first
+            path = _module_file(module, role, target, trust)
+            data = _read_regular(path, MAX_CODE_BYTES, f"{role} module")
+            digest = _check_sha(role, target, trust, path, data, recorded_sha256)
+            return Resolved(target, "allowed", module, attr, path, digest, data)
         assert file is not None
         path = os.path.realpath(file)
         if not os.path.isfile(path):
@@ -506,6 +512,11 @@ def import_resolved(resolved: Resolved) -> ModuleType:
     existing = sys.modules.get(resolved.module)
     if resolved.rule == "allowed" and existing is not None:
         return existing  # already imported in this process, and its file hashes as recorded
+    parent, _, child = resolved.module.rpartition(".")
+    if resolved.rule == "allowed" and parent:
+        # As an ordinary import would: the parent package first (it lies under the allowed
+        # prefix, or is the package that prefix names a part of).
+        parent_module = importlib.import_module(parent)
     package = os.path.basename(resolved.file) == "__init__.py"
     loader = _VerifiedSourceLoader(resolved.file, resolved.data, package)
     spec = importlib.util.spec_from_file_location(resolved.module, resolved.file,
@@ -519,6 +530,8 @@ def import_resolved(resolved: Resolved) -> ModuleType:
     except BaseException:
         sys.modules.pop(resolved.module, None)
         raise
+    if resolved.rule == "allowed" and parent:
+        setattr(parent_module, child, module)
     _LOADED[resolved.file] = (resolved.sha256, module)
     return module
 

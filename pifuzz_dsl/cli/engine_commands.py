@@ -337,6 +337,7 @@ def fuzz(
                 trust.check_policy_source(policy_source, expected_sha, policy_gate)
             else:
                 policy_source, policy_gate = policy, trust.Trust()
+                trust.check_policy_source(policy_source, expected_sha, policy_gate)
             plan = plan_resume(resume, spec, allowed)
             check_records(resume, plan.meta, plan.loaded.compiled)  # before any work
             recorded = plan.meta["options"]
@@ -422,7 +423,9 @@ def fuzz(
         factory = SpecContextFactory(
             loaded.ir, allowed, policy_source, trust_pickle, options,
             adapter_gate=adapter_gate, policy_gate=policy_gate,
-            policy_sha256=getattr(loaded_policy, "sha256", None), pinned=pinned,
+            # Workers check the same bytes: a model file's hash, or the verified code's.
+            policy_sha256=(policy_code.sha256 if policy_code is not None
+                           else getattr(loaded_policy, "sha256", None)), pinned=pinned,
         )
         try:
             if executor_name == "ray":

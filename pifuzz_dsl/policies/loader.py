@@ -75,6 +75,9 @@ def load_policy(
     if not os.path.exists(source) and is_callable_source(source):
         return load_callable(source, env_observation_space, env_action_space, gate=gate,
                              expected_sha256=expected_sha256)
+    if os.path.exists(source) and not os.path.isdir(source) and not os.path.isfile(source):
+        # A FIFO would block the read for ever and /dev/zero never end it.
+        raise PolicyLoadError(f"policy {source}: not a regular file (a FIFO or a device?)")
     raw = read_policy_file(source)
     if expected_sha256 is not None and sha256_bytes(raw) != expected_sha256:
         raise PolicyLoadError(

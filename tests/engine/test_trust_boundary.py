@@ -321,6 +321,11 @@ def test_a_spec_local_policy_changed_since_the_campaign_is_refused_before_import
     replay_and_resume(lab["marker"], campaign, ("policy.py", "differs from the campaign's"),
                       ("policy.py", "which differs from the campaign's recorded",
                        "so it is not imported"))
+    # Named by the user on resume, it must still be the campaign's code, checked first.
+    refused(lab["marker"], "fuzz", "--resume", campaign, "--quiet", "--policy",
+            f"{lab['specs'] / 'policy.py'}:act",
+            phrases=("which differs from the campaign's recorded", "not the code the "
+                     "campaign ran"))
 
 
 def test_a_spec_local_adapter_changed_since_the_campaign_is_refused_before_import(
@@ -464,6 +469,17 @@ def test_a_device_spec_is_refused_without_reading_it(lab: dict[str, Path], suffi
     device.symlink_to("/dev/zero")
     refused(lab["marker"], *fuzz_args(device, lab["work"] / "out"),
             phrases=("is a character device, not a regular file",))
+
+
+@pytest.mark.parametrize("how", ["spec", "--policy"])
+def test_a_device_named_as_the_policy_is_refused_without_reading_it(
+    lab: dict[str, Path], how: str
+) -> None:
+    spec = lab["specs"] / "zero.relax"
+    spec.write_text(spec_text(policy="/dev/zero" if how == "spec" else None))
+    extra = ("--policy", "/dev/zero") if how == "--policy" else ()
+    refused(lab["marker"], *fuzz_args(spec, lab["work"] / "out", *extra),
+            phrases=("policy /dev/zero: not a regular file",))
 
 
 def test_an_oversized_spec_is_refused(lab: dict[str, Path]) -> None:
