@@ -1220,7 +1220,12 @@ class OpChecker:
                     direct = (sign > 0 and ti.key == key and len(ti.mono) == 1
                               and expr.kind == "path")
                     existential = q_partial or (ti.sym is not None and ti.sym.existential)
-                    indexed = direct and any(isinstance(st, ast.IndexStep) for st in expr.steps)
+                    # a guard on one element (by index, or a picked one) covers effects
+                    # on that same element only
+                    one = ti.sym is not None and ti.sym.kind in ("pick", "bind")
+                    indexed = direct and (one or any(isinstance(st, ast.IndexStep)
+                                                     for st in expr.steps))
+                    partial = partial or indexed
                     self.info.facts.append(Fact(
                         key, eff_side, partial or q_partial,
                         filt if filt is not None else q_filter, self.guard_pos,
