@@ -86,7 +86,7 @@ class Trust:
     ``runs/r1/campaign.json``)."""
 
     origin: Origin = "command-line"
-    named_by: str = "the command line"
+    named_by: str = "--policy"
     spec_root: str | None = None
     """Rule (c): the resolved folder of the spec (``None``: no spec-local code)."""
     spec_file: str | None = None
