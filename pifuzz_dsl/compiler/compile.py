@@ -40,6 +40,7 @@ from pifuzz_dsl.schema import (
     SetType,
     StateSchema,
 )
+from pifuzz_dsl.trust import for_spec_file
 
 IR_VERSION = 2
 """2: the IR embeds its spec's source (``spec_source``), so a loader can re-prove it.
@@ -90,7 +91,8 @@ def compile_path(path: str | Path, display: str | None = None,
     ``MAX_SOURCE_BYTES``; everything wrong *inside* the file is a diagnostic."""
     name = display if display is not None else display_name(path)
     data = read_input_file(path, what="spec", max_bytes=MAX_SOURCE_BYTES)
-    return compile_bytes(data, name, allowed_prefixes)
+    # The trust rule (c): files beside the spec that it names may be imported (pifuzz_dsl.trust).
+    return compile_bytes(data, name, for_spec_file(allowed_prefixes, path))
 
 
 def compile_bytes(data: bytes, file: str,
