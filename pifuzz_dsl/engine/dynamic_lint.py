@@ -27,7 +27,8 @@ states (random initial states, then a short random walk, as the fuzzer makes the
    * **policy**: the policy under test, closed-loop, from the easier state;
    * **search**: the adapter's bounded search (``BoundedSearch``) or exact search
      (``ExhaustiveSearch``) for a winning sequence from the easier state; a found sequence
-     counts only after it replays to a success.
+     counts only after it replays to a success (``ExhaustiveSearch.solvable`` alone gives
+     no sequence and is taken at its word).
 
    Only an easier state the search *proves* unsolvable under r (it covered every action
    sequence) is a counterexample to Definition 2: an error at the operation (RLX801). A
