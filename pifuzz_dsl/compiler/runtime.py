@@ -611,6 +611,9 @@ def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True, *,
                       "recompile the spec")
     if verify_hash and ir.get("ir_hash") != ir_hash(ir):
         raise IRError("IR hash mismatch: the file was edited after compilation; recompile")
+    missing = [k for k in _REQUIRED_IR_KEYS if k not in ir]
+    if missing:
+        raise IRError(f"malformed IR: no `{'`, `'.join(missing)}`")
     if reprove:
         _reprove(ir, allowed_prefixes)
     try:
@@ -634,6 +637,9 @@ def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True, *,
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise IRError(f"malformed IR: {type(exc).__name__}: {exc}") from None
 
+
+_REQUIRED_IR_KEYS = ("domain", "env_id", "adapter", "policy", "variables", "harder",
+                     "settings", "operators", "spec_sha256", "schema_version", "source")
 
 _NOT_COMPARED = ("ir_version", "ir_hash", "spec_source", "settings")
 """Settings are not part of any proof (a budget or a probability cannot make a report
