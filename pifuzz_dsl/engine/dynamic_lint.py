@@ -765,11 +765,13 @@ def diagnostics(report: DynamicReport, file: str) -> list[Any]:
                         f"(sample {first.sample}): {first.detail}")
             elif code == COUNTEREXAMPLE_CODE:
                 what = (f"`{tally.operation}` (declared `{tally.direction}`) does not make "
-                        f"states {claim} in the simulator (Definition 2): in "
-                        f"{tally.counterexample} of {tally.pairs} pairs {first.detail}")
+                        f"states {claim} in the simulator (Definition 2): "
+                        f"{tally.counterexample} of {tally.pairs} pairs are counterexamples; "
+                        f"first (sample {first.sample}): {first.detail}")
             else:
                 what = (f"`{tally.operation}` turned a solvable state unsolvable in "
-                        f"{tally.made_unsolvable} of {tally.pairs} pairs: {first.detail}")
+                        f"{tally.made_unsolvable} of {tally.pairs} pairs; first (sample "
+                        f"{first.sample}): {first.detail}")
             out.append(Diagnostic(code=code, severity=SEVERITIES[code],  # type: ignore[arg-type]
                                   message=what, line=line, column=col, help=help_text,
                                   file=file))
