@@ -445,8 +445,9 @@ class SpecContextFactory:
 
         adapter_gate = self.adapter_gate or trust.trust_of(self.allowed_prefixes)
         adapter_gate = replace(adapter_gate, pinned=self.pinned)
-        # The parent loaded and proved this IR; a worker only rebuilds its operators.
-        compiled = runtime.load_ir(self.ir, reprove=False)
+        # The parent proved this IR, but a worker may run on another machine (Ray) and an
+        # IR is never trusted as it comes: the worker re-proves it too (one compile).
+        compiled = runtime.load_ir(self.ir, allowed_prefixes=trust.TrustedPrefixes(adapter_gate))
         adapter, _ = load_adapter(compiled.adapter, compiled.adapter_kwargs, adapter_gate)
         policy_gate = replace(self.policy_gate or trust.Trust(), pinned=self.pinned)
         policy = load_policy(
