@@ -104,7 +104,11 @@ def expr(e: Any, min_prec: int = 0) -> str:
                                 *(expr(t, prec + 1) for t in terms[1:])])
     elif isinstance(e, ast.Binary):
         prec = _PREC[e.op]
-        out = f"{expr(e.left, prec)} {e.op} {expr(e.right, prec + 1)}"
+        # `(a + ... + z) + y` with a balanced chain on the left: without the parentheses
+        # its terms would join this chain when parsed back, and regroup differently
+        left = e.left
+        keep = isinstance(left, ast.Binary) and left.op == e.op and _is_balanced_chain(left)
+        out = f"{expr(left, prec + 1 if keep else prec)} {e.op} {expr(e.right, prec + 1)}"
     elif isinstance(e, ast.Compare):
         prec = _PREC["compare"]
         out = f"{expr(e.left, prec + 1)} {e.op} {expr(e.right, prec + 1)}"
