@@ -15,6 +15,7 @@ from pifuzz_dsl.cli import (
     crosscheck_commands,
     engine_commands,
     lang_commands,
+    regress_commands,
     report_commands,
     search_commands,
 )
@@ -42,6 +43,7 @@ report_commands.register(app)
 search_commands.register(app)
 bench_commands.register(app)
 crosscheck_commands.register(app)
+regress_commands.register(app)
 
 
 def run() -> None:
