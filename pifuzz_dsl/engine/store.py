@@ -129,14 +129,14 @@ def scan_jsonl(path: Path) -> JsonlScan:
         try:
             record = json.loads(line)
         except json.JSONDecodeError as err:
-            return JsonlScan(records, number, f"not a JSON record ({err.msg})",
+            return JsonlScan(records, number, f"is not a JSON record ({err.msg})",
                              len(complete) - number + bool(tail.strip()))
         if not isinstance(record, dict):
-            return JsonlScan(records, number, "not a JSON object",
+            return JsonlScan(records, number, "is not a JSON object",
                              len(complete) - number + bool(tail.strip()))
         records.append(record)
     if tail.strip():
-        return JsonlScan(records, len(complete) + 1, "torn (no end of line)", 0, True)
+        return JsonlScan(records, len(complete) + 1, "is torn (no end of line)", 0, True)
     return JsonlScan(records)
 
 
@@ -332,7 +332,7 @@ def plan_repair(root: Path) -> RepairPlan:
             raise StoreError(f"{root / POOL_FILE}: pool record {position} is out of order")
     if scan.damaged_line is not None and not scan.torn_tail:
         notes.append(
-            f"{POOL_FILE}: line {scan.damaged_line} is {scan.reason}; it and the "
+            f"{POOL_FILE}: line {scan.damaged_line} {scan.reason}; it and the "
             f"{scan.lines_after} lines after it are dropped, and those pool states are "
             "found and judged again (the fuzzer is deterministic)"
         )
@@ -395,9 +395,9 @@ def plan_repair(root: Path) -> RepairPlan:
     if damage is not None or first_bad < kept:
         lost = [r["index"] for r in pool[first_bad:]]
         if damage is not None:
-            where = f"line {damage} is {problem}"
+            where = f"line {damage} {problem}"
         elif torn_bug:
-            where = f"line {bugs_scan.damaged_line} is {bugs_scan.reason}"
+            where = f"line {bugs_scan.damaged_line} {bugs_scan.reason}"
         elif first_bad == uncertain:
             where = (f"the pool records (written by an older pifuzz) do not count their bugs, "
                      f"so the last bug records, of pool state {first_bad}, may be cut short")
@@ -408,7 +408,7 @@ def plan_repair(root: Path) -> RepairPlan:
             notes.append(
                 f"{BUGS_FILE}: {where}; {_states(lost)} (recorded in {POOL_FILE}) are judged "
                 f"again before the campaign goes on, and their bug records are written anew "
-                f"with the same ids ({redone} of them were still readable)"
+                f"with the same ids ({redone} of those were still readable)"
             )
         else:
             notes.append(f"{BUGS_FILE}: {where}; it concerns no recorded pool state, so "
@@ -422,7 +422,7 @@ def plan_repair(root: Path) -> RepairPlan:
     errors_scan = scan_jsonl(root / ERRORS_FILE)
     if errors_scan.damaged_line is not None and not errors_scan.torn_tail:
         notes.append(
-            f"{ERRORS_FILE}: line {errors_scan.damaged_line} is {errors_scan.reason}; it and "
+            f"{ERRORS_FILE}: line {errors_scan.damaged_line} {errors_scan.reason}; it and "
             f"the {errors_scan.lines_after} lines after it are dropped (environment faults "
             "of states judged again are recorded again)"
         )
