@@ -240,6 +240,9 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
         raise _fail(str(err)) from None
     if note:
         console.print(f"[yellow]note:[/] {escape(note)}", soft_wrap=True)
+    records, pending = _judged_records(path.parent, records, len(evidence.pool))
+    if pending:
+        console.print(f"[yellow]note:[/] {escape(pending)}", soft_wrap=True)
     replays = [replay_bug(opened, record, line, evidence=evidence)
                for line, record in enumerate(records)]
     counts = tally(replays)
@@ -263,6 +266,24 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
                       soft_wrap=True)
     if failed or unverifiable:
         raise typer.Exit(EXIT_NOT_REPRODUCED)
+
+
+def _judged_records(root: Path, records: list[dict], pool_size: int
+                    ) -> tuple[list[dict], str | None]:
+    """Beside a running campaign, the last bug records may belong to the state being
+    judged, whose pool record comes after them: those are left for a later replay
+    (a note says so) instead of failing. Without a live writer nothing is left out."""
+    from pifuzz_dsl.engine.store import live_writer
+
+    tail = len(records)
+    while tail and isinstance(records[tail - 1].get("pool_index"), int) and (
+            records[tail - 1]["pool_index"] >= pool_size):
+        tail -= 1
+    pid = live_writer(root) if tail < len(records) else None
+    if pid is None:
+        return records, None
+    return records[:tail], (f"{len(records) - tail} records of the pool state being judged "
+                            f"(pid {pid} is writing the campaign) are not replayed yet")
 
 
 def _render(opened: OpenedCampaign, result: BugReplay, path: Path, console: Console) -> None:

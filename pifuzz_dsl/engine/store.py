@@ -188,6 +188,25 @@ def _read_pid(fd: int) -> int | None:
     return int(text) if text.isdigit() else None
 
 
+def live_writer(root: Path) -> int | None:
+    """The pid in ``root``'s lock file if that process is alive (a campaign being written
+    now), else None. Reads only: probing the lock itself could make a starting writer
+    see it taken."""
+    try:
+        text = (Path(root) / LOCK_FILE).read_text(encoding="ascii", errors="replace").strip()
+    except OSError:
+        return None
+    if not text.isdigit() or int(text) == os.getpid():
+        return None
+    try:
+        os.kill(int(text), 0)
+    except PermissionError:
+        return int(text)
+    except OSError:
+        return None
+    return int(text)
+
+
 class JsonlWriter:
     def __init__(self, path: Path) -> None:
         self.path = path

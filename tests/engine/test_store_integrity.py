@@ -336,6 +336,8 @@ def test_concurrent_resumes_the_second_gets_exit_2_with_the_pid(highway: Path,
                   for args in (pifuzz("fuzz", "--resume", folder, "--quiet"),
                                pifuzz("fuzz", SPEC, "--out", folder, "--quiet"))]
         errors = [p.communicate(timeout=300)[1] for p in others]
+        beside = subprocess.run(pifuzz("replay", folder, "--all"), cwd=ROOT,
+                                capture_output=True, text=True, timeout=300)
         assert first.poll() is None, "the first resume ended before the others tried"
     finally:
         first.send_signal(signal.SIGINT)
@@ -349,6 +351,31 @@ def test_concurrent_resumes_the_second_gets_exit_2_with_the_pid(highway: Path,
     pool = load_campaign(folder)["pool"]
     assert [r["index"] for r in pool] == list(range(len(pool)))  # one writer: nothing doubled
     assert len(pool) > start
+    # A replay beside the writer reads only; records of the state being judged wait.
+    assert beside.returncode == 0, beside.stdout[-3000:] + beside.stderr[-2000:]
+    assert " 0 failed, 0 not verifiable" in beside.stdout
+
+
+def test_replay_beside_a_writer_leaves_the_state_being_judged(whole: Path,
+                                                             tmp_path: Path) -> None:
+    from pifuzz_dsl.cli.report_commands import _judged_records
+
+    records = read_bug_records(whole / BUGS_FILE)
+    last = records[-1]["pool_index"]
+    assert _judged_records(whole, records, last) == (records, None)  # nobody writing
+    writer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        folder = tmp_path / "c"
+        shutil.copytree(whole, folder)
+        (folder / LOCK_FILE).write_text(f"{writer.pid}\n")
+        kept, note = _judged_records(folder, records, last)
+        waiting = sum(r["pool_index"] == last for r in records)
+        assert kept == records[: len(records) - waiting]
+        assert note == (f"{waiting} records of the pool state being judged (pid {writer.pid} "
+                        "is writing the campaign) are not replayed yet")
+    finally:
+        writer.kill()
+        writer.wait()
 
 
 def test_resume_reports_a_torn_bug_line_and_remembers_the_pool_size(highway: Path,
