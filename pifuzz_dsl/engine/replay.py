@@ -42,6 +42,7 @@ from pifuzz_dsl.engine.candidates import Candidate, CandidateStream, Operator
 from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE, bug_identity
 from pifuzz_dsl.engine.rollout import Rollouts, run_failed
 from pifuzz_dsl.engine.seeds import derive_seed, derive_seeds, generator
+from pifuzz_dsl.policies.base import PolicyCallError
 
 Status = Literal["verified", "failed", "unverifiable"]
 
@@ -333,6 +334,11 @@ class _Verifier:
             self._run()
         except _Stop:
             pass
+        except PolicyCallError:
+            raise  # the policy's fault, not the record's: the CLI reports it
+        except Exception as err:  # a forged value the simulator cannot run (a bad seed...)
+            self.check("the record's runs can be carried out on this campaign's adapter",
+                       False, f"{type(err).__name__}: {err}")
 
     def _run(self) -> None:
         try:
@@ -550,9 +556,10 @@ class _Verifier:
         if c is None or rec.pool_index is None:
             return
         again = derive_seeds(c.master_seed, c.phi_seeds, "phi", rec.pool_index)
-        self.check("the φ seeds are the pool state's, derived from the master seed",
-                   seeds == again, f"{len(seeds)} recorded seeds differ from the "
-                   f"{c.phi_seeds} derived ones")
+        # Decisive, and running forged seeds would prove nothing: stop here if they differ.
+        self.require("the φ seeds are the pool state's, derived from the master seed",
+                     seeds == again, f"{len(seeds)} recorded seeds differ from the "
+                     f"{c.phi_seeds} derived ones")
 
     def _sound(self, rec: BugRecord, ev: SoundEvidence, state: State, witness: State) -> None:
         """MMBugSound: the seeds are the derived ones, the witness is the one the
@@ -566,8 +573,8 @@ class _Verifier:
         if c is not None and rec.pool_index is not None:
             self._derived_phi_seeds(rec, sel)
             again = confirmation_seeds(c.master_seed, rec.pool_index, c.confirm_seeds, sel)
-            self.check("the confirmation seeds are the derived ones", again == conf,
-                       f"{len(conf)} recorded, {c.confirm_seeds} derived; they differ")
+            self.require("the confirmation seeds are the derived ones", again == conf,
+                         f"{len(conf)} recorded, {c.confirm_seeds} derived; they differ")
             self.check("the test's level is the campaign's alpha", ev.alpha == c.alpha,
                        f"recorded {ev.alpha}, the campaign ran at {c.alpha}")
         else:

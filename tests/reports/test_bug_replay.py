@@ -1,3 +1,4 @@
+import copy
 import json
 import os
 import subprocess
@@ -5,9 +6,12 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from pifuzz_dsl.reports.bug_replay import (
     ReplayUsageError,
+    campaign_evidence,
     read_bug_records,
     replay_bug,
     select_record,
@@ -88,3 +92,53 @@ def test_select_record_usage_errors(index, bug_id, message):
     path = FIXTURES / "finished" / "bugs.jsonl"
     with pytest.raises(ReplayUsageError, match=message):
         select_record(read_bug_records(path), path, index, bug_id)
+
+
+# -- any edit of a record: refused (or harmless), never a traceback ----------------------------
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-3, 10**12) | st.floats(allow_nan=True)
+    | st.text(max_size=4),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=3), inner,
+                                                                max_size=3),
+    max_leaves=5,
+)
+HARMLESS = {("elapsed_s",), ("unique",), ("duplicate_of",), ("pool_size",), ("id",)}
+HARMLESS_EVIDENCE = {"proof", "claim", "confirmation", "test", "hypothesis", "solvable",
+                     "selection_seeds_derivation", "confirm_seeds_derivation"}
+
+
+def _paths(node, prefix=()):
+    yield prefix
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _paths(v, (*prefix, i))
+
+
+def _harmless(path) -> bool:
+    return path[:1] in HARMLESS or (
+        len(path) >= 2 and path[0] == "evidence" and path[1] in HARMLESS_EVIDENCE)
+
+
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_an_edited_record_is_refused_or_the_edit_was_harmless(toy_dir, data):
+    opened = open_toy_campaign(toy_dir)
+    evidence = _EVIDENCE.setdefault(str(toy_dir), campaign_evidence(opened))
+    record = data.draw(st.sampled_from(read_bug_records(toy_dir / "bugs.jsonl")))
+    path = data.draw(st.sampled_from([p for p in _paths(record) if p]), label="path")
+    value = data.draw(JSON_VALUES, label="value")
+    forged = copy.deepcopy(record)
+    node = forged
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    result = replay_bug(opened, forged, evidence=evidence)  # must not raise
+    if result.status != "failed":
+        assert _harmless(path) or forged == record, (path, value, result.result.checks)
+
+
+_EVIDENCE: dict[str, object] = {}
