@@ -337,26 +337,39 @@ def state_key(state_json: Any) -> str:
 def run_chunk(rollouts: Rollouts, adapter: EnvAdapter, items: Sequence[tuple[Any, int]]
               ) -> list[RunResult]:
     """Runs of (state JSON, seed) pairs, batched; if the batch raises, one at a time, so
-    that an environment fault costs only the runs it hit (a policy error propagates: it
-    is the user's to fix, as in ``fuzz``)."""
-    states = [adapter.state_from_json(j) for j, _ in items]
-    seeds = [int(r) for _, r in items]
+    that an environment fault (or a record's state or seed the simulator cannot take)
+    costs only the runs it hit. A policy error propagates: it is the user's to fix, as in
+    ``fuzz``."""
+    out: list[RunResult | None] = [None] * len(items)
+    states: list[Any] = []
+    seeds: list[int] = []
+    where: list[int] = []
+    for n, (state_json, seed) in enumerate(items):
+        try:
+            states.append(adapter.state_from_json(state_json))
+        except Exception as err:  # whatever the adapter's parser raises on a bad state
+            kind, text = describe(err)
+            out[n] = RunResult(None, error=f"the state does not load: {kind}: {text}")
+            continue
+        seeds.append(int(seed))
+        where.append(n)
     try:
-        return [RunResult.of(run) for run in rollouts.run_many(states, seeds)]
+        for n, run in zip(where, rollouts.run_many(states, seeds), strict=True):
+            out[n] = RunResult.of(run)
+        return [r for r in out if r is not None]
     except PolicyCallError:
         raise
-    except Exception:  # an environment fault somewhere in the batch: find which runs
+    except Exception:  # a fault somewhere in the batch: find which runs
         pass
-    out = []
-    for state, seed in zip(states, seeds, strict=True):
+    for n, state, seed in zip(where, states, seeds, strict=True):
         try:
-            out.append(RunResult.of(rollouts.run(state, seed)))
+            out[n] = RunResult.of(rollouts.run(state, seed))
         except PolicyCallError:
             raise
         except Exception as err:
             kind, text = describe(err)
-            out.append(RunResult(None, error=f"{kind}: {text}"))
-    return out
+            out[n] = RunResult(None, error=f"{kind}: {text}")
+    return [r for r in out if r is not None]
 
 
 class RunPlan:
@@ -648,7 +661,10 @@ def regress_campaign(
     for n, (state_json, seed, put) in enumerate(to_search, start=1):
         key = (state_key(state_json), int(seed))
         if key not in memo:
-            memo[key] = _search(adapter, state_json, int(seed))
+            try:
+                memo[key] = _search(adapter, state_json, int(seed))
+            except Exception:  # the search is extra information: without it, unknown
+                memo[key] = (None, None)
         put(*memo[key])
         if progress is not None:
             progress("search", n, len(to_search))

@@ -92,8 +92,13 @@ def assert_consistent(report: dict) -> None:
 
 def test_own_policy_exits_1_and_lists_every_bug_as_still_failing(
         campaign: Path, tmp_path: Path) -> None:
+    def snapshot() -> dict[str, tuple[int, int]]:
+        return {p.name: (p.stat().st_size, p.stat().st_mtime_ns) for p in campaign.iterdir()}
+
+    before = snapshot()
     result, report, junit = regress(campaign, tmp_path)
     assert result.exit_code == 1, result.output
+    assert snapshot() == before, "regress only reads the campaign folder"
     unique = [b for b in records(campaign, "bugs.jsonl") if b["unique"]]
     assert report["own_policy"] is True
     assert report["bugs_judged"] == len(unique) == report["still_failing"]

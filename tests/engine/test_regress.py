@@ -230,3 +230,18 @@ def test_worker_processes_compute_the_same_runs(toy: Path) -> None:
     finally:
         runner.close()
     assert parallel == serial and len(serial) == 24
+
+
+def test_a_state_the_adapter_cannot_load_is_an_error_not_a_crash(toy: Path,
+                                                                 tmp_path: Path) -> None:
+    root = tmp_path / "c"
+    shutil.copytree(toy, root)
+    bugs = read_jsonl(root / BUGS_FILE)
+    n = next(k for k, b in enumerate(bugs) if b["oracle"] == "failureseedbug" and b["unique"])
+    bugs[n]["state"] = {"lane": 1}  # no cell, no obstacles: the toy parser raises
+    (root / BUGS_FILE).write_text("".join(json.dumps(b) + "\n" for b in bugs))
+    report = judge(root, GreedyToyPolicy())
+    broken = next(b for b in report.bugs if b.id == bugs[n]["id"])
+    assert broken.status == "error" and "does not load" in broken.reason
+    assert report.errors == 1 and not report.passed
+    assert report.still_failing == report.bugs_judged - 1
