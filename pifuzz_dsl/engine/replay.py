@@ -401,8 +401,7 @@ class _Verifier:
             outcomes = {k: data[k] for k in ("p_phi", "witness_p_phi", "p_value",
                                              "p_star_per_seed", "p_star_exact")
                         if data.get(k) is not None}
-        ok = rec.kind == kind and (rec.outcomes is None or canonical(rec.outcomes) ==
-                                   canonical(outcomes))
+        ok = rec.kind == kind and canonical(rec.outcomes) == canonical(outcomes)
         self.check("the record's kind and outcomes agree with its evidence", ok,
                    f"kind {rec.kind!r}, outcomes {rec.outcomes}; the evidence gives "
                    f"{kind!r}, {outcomes}")
