@@ -23,6 +23,7 @@ from pifuzz_dsl.cli.report_commands import TRUST_PICKLE_HELP, _fail, _meta
 from pifuzz_dsl.engine import regress as engine
 
 EXIT_FAILING = 1
+EXIT_INTERRUPTED = 130
 
 POLICY_HELP = (
     "The policy to re-judge with (default: the campaign's own, checked against its "
@@ -192,6 +193,9 @@ def regress(
                 oracle_filter=oracles, progress=on_progress)
     except PolicyCallError as err:
         raise _fail(f"{err}; the policy cannot be re-judged") from None
+    except KeyboardInterrupt:
+        err_console.print("interrupted: nothing written (regress only reads the campaign)")
+        raise typer.Exit(EXIT_INTERRUPTED) from None
     except BrokenProcessPool:
         raise _fail("a worker process died while computing the runs; try --workers 0") \
             from None

@@ -182,6 +182,8 @@ class RegressReport(_Model):
     campaign_policy: PolicyInfo
     own_policy: bool
     """The policy under test is the campaign's own (same sha256)."""
+    passed: bool
+    """Nothing still fails, nothing regressed, nothing could not be judged (exit 0)."""
     fixed: int
     still_failing: int
     new_failures: int
@@ -203,11 +205,6 @@ class RegressReport(_Model):
     seconds_per_pool_state: float | None
     workers: int
     notes: list[str] = Field(default_factory=list)
-
-    @property
-    def passed(self) -> bool:
-        """Nothing still fails, nothing regressed, nothing could not be judged."""
-        return self.still_failing == 0 and self.new_failures == 0 and self.errors == 0
 
 
 # -- what the campaign folder holds ---------------------------------------------------------
@@ -688,17 +685,21 @@ def regress_campaign(
         else:
             row.errors += 1
     seconds = time.perf_counter() - started
+    still = sum(v.status == "still_failing" for v in verdicts)
+    new = sum(s.status == "new_failure" for s in states)
+    errors = sum(v.status == "error" for v in verdicts) + sum(s.status == "error"
+                                                            for s in states)
     return RegressReport(
         campaign=str(root),
         policy=policy,
         campaign_policy=campaign_policy,
         own_policy=policy.sha256 is not None and policy.sha256 == campaign_policy.sha256,
+        passed=still == 0 and new == 0 and errors == 0,
         fixed=sum(v.status == "fixed" for v in verdicts),
-        still_failing=sum(v.status == "still_failing" for v in verdicts),
-        new_failures=sum(s.status == "new_failure" for s in states),
+        still_failing=still,
+        new_failures=new,
         clean_states=sum(s.status == "clean" for s in states),
-        errors=sum(v.status == "error" for v in verdicts)
-        + sum(s.status == "error" for s in states),
+        errors=errors,
         bugs_judged=len(verdicts),
         pool_states=len(records.pool),
         states_judged=len(states),

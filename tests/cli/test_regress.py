@@ -82,6 +82,8 @@ def assert_junit_agrees(report: dict, junit: ET.Element) -> None:
 
 
 def assert_consistent(report: dict) -> None:
+    assert report["passed"] == (report["still_failing"] == report["new_failures"]
+                                == report["errors"] == 0)
     assert report["fixed"] + report["still_failing"] + report["errors"] == report["bugs_judged"]
     assert report["clean_states"] + report["new_failures"] == report["states_judged"]
     for key in ("fixed", "still_failing"):
@@ -126,8 +128,7 @@ def test_the_shipped_dqn_fixes_bugs_and_each_verdict_holds_by_hand(
 
     result, report, junit = regress(campaign, tmp_path, "--policy", str(SHIPPED_DQN))
     assert report["own_policy"] is False
-    assert result.exit_code == (0 if report["still_failing"] + report["new_failures"] == 0
-                                else 1)
+    assert result.exit_code == (0 if report["passed"] else 1)
     assert report["fixed"] > 0  # on this campaign: all 51, and no pool state regresses
     assert_consistent(report)
     assert_junit_agrees(report, junit)
