@@ -565,8 +565,9 @@ def judge_bug(judge: _Judge, line: int, rec: BugRecord) -> BugVerdict:
                 b = sum(x and not y for x, y in zip(fs, ft, strict=True))
                 c = sum(y and not x for x, y in zip(fs, ft, strict=True))
                 phi["p_value_after"] = mcnemar_one_sided(b, c)
-            # Fixed iff f'(s) ≤ f'(t) ≤ f(t): f'(s) > f'(t) is MMBug's own condition for
-            # the new policy; f'(t) > f(t) bounds P*_φ(t) ≥ P*_φ(s) by the campaign's run.
+            # Fixed iff f'(s) ≤ f'(t) ≤ f(t). f'(s) > f'(t) is MMBug's own condition for
+            # the new policy; f'(t) > f(t) has it fail the witness more often than the
+            # campaign's policy did, and P*_φ(t) ≤ P_φ(campaign's policy, t).
             if f_s > f_t:
                 problems.append(f"fails on the bug state more often ({f_s}/{n}) than on "
                                 f"its harder witness ({f_t}/{n})")
@@ -598,6 +599,25 @@ def _search(adapter: EnvAdapter, state_json: Any, seed: int
                 and replay_succeeds(adapter, state, seed, found.actions):
             return True, [to_jsonable_action(a) for a in found.actions]
     return bool(adapter.solvable(state, seed)), None
+
+
+def _avoidability(adapter: EnvAdapter, asks: Sequence[tuple[Any, int]],
+                  progress: ProgressFn | None) -> list[tuple[bool | None, list[Any] | None]]:
+    """``_search`` for each (state JSON, seed), each distinct pair once; a search that
+    raises leaves that answer unknown (it is extra information, not a verdict)."""
+    memo: dict[RunKey, tuple[bool | None, list[Any] | None]] = {}
+    out = []
+    for n, (state_json, seed) in enumerate(asks, start=1):
+        key = (state_key(state_json), int(seed))
+        if key not in memo:
+            try:
+                memo[key] = _search(adapter, state_json, int(seed))
+            except Exception:
+                memo[key] = (None, None)
+        out.append(memo[key])
+        if progress is not None:
+            progress("search", n, len(asks))
+    return out
 
 
 def regress_campaign(
@@ -635,36 +655,20 @@ def regress_campaign(
         states.append(StateVerdict(pool_index=p["index"], seed=p["seed"], status=status,
                                    run=_outcome(run)))
 
-    # The searches: avoidability of new failures and of FailureSeedBug's still-failing
-    # reports (each (state, seed) once), where the adapter can search exhaustively.
-    to_search: list[tuple[Any, int, Callable[[bool | None, list[Any] | None], None]]] = []
-    by_index = {p["index"]: p for p in judged_pool}
+    # Avoidability, where the adapter can search exhaustively: of each new failure, and
+    # of each FailureSeedBug report that still fails (whose failure may be unavoidable).
     if isinstance(adapter, ExhaustiveSearch):
-        for sv in states:
-            if sv.status == "new_failure":
-                def put(ok: bool | None, actions: list[Any] | None, sv: StateVerdict = sv
-                        ) -> None:
-                    sv.avoidable, sv.winning_actions = ok, actions
-                to_search.append((by_index[sv.pool_index]["state"], sv.seed, put))
-        for (_, rec), bv in zip(records.bugs, verdicts, strict=True):
-            if rec.oracle == "failureseedbug" and bv.status == "still_failing":
-                assert rec.seed is not None
-
-                def put_bug(ok: bool | None, _a: list[Any] | None, bv: BugVerdict = bv
-                            ) -> None:
-                    bv.avoidable = ok
-                to_search.append((rec.state, rec.seed, put_bug))
-    memo: dict[RunKey, tuple[bool | None, list[Any] | None]] = {}
-    for n, (state_json, seed, put) in enumerate(to_search, start=1):
-        key = (state_key(state_json), int(seed))
-        if key not in memo:
-            try:
-                memo[key] = _search(adapter, state_json, int(seed))
-            except Exception:  # the search is extra information: without it, unknown
-                memo[key] = (None, None)
-        put(*memo[key])
-        if progress is not None:
-            progress("search", n, len(to_search))
+        by_index = {p["index"]: p for p in judged_pool}
+        regressed = [sv for sv in states if sv.status == "new_failure"]
+        failing = [(rec, bv) for (_, rec), bv in zip(records.bugs, verdicts, strict=True)
+                   if rec.oracle == "failureseedbug" and bv.status == "still_failing"]
+        asks = [(by_index[sv.pool_index]["state"], sv.seed) for sv in regressed]
+        asks += [(rec.state, int(rec.seed)) for rec, _ in failing if rec.seed is not None]
+        answers = _avoidability(adapter, asks, progress)
+        for sv, (ok, actions) in zip(regressed, answers, strict=False):
+            sv.avoidable, sv.winning_actions = ok, actions
+        for (_, bv), (ok, _) in zip(failing, answers[len(regressed):], strict=True):
+            bv.avoidable = ok
 
     notes = list(records.notes)
     contradicted = [sv.pool_index for sv in states if sv.avoidable is False]
