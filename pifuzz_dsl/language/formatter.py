@@ -59,10 +59,10 @@ def format_source(data: bytes | str, file: str = "<spec>") -> FormatResult:
 
 def _verify(spec: ast.Spec, out: str, file: str) -> str | None:
     """Why ``out`` is not a faithful layout of ``spec``, or ``None`` when it is."""
-    again, _ = parse_source(out, file)
+    again, _ = parse_source(out, file, positions=False)
     if again is None:
         return "the formatted text does not parse"
-    if ast.strip_positions(again) != ast.strip_positions(spec):
+    if ast.structure_key(again) != ast.structure_key(spec):
         return "the formatted text means a different program"
     if [c.text for c in again.comments] != [c.text for c in spec.comments]:
         return "the formatted text does not keep every comment"

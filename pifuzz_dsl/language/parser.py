@@ -52,13 +52,15 @@ def grammar_text() -> str:
     return repo.read_text(encoding="utf-8")
 
 
-@functools.lru_cache(maxsize=1)
-def _lark() -> Lark:
+@functools.lru_cache(maxsize=2)
+def _lark(positions: bool = True) -> Lark:
+    """The parser; without ``positions`` it skips lark's position propagation (about half
+    of the parse time), for callers that compare structure only."""
     return Lark(
         grammar_text(),
         parser="lalr",
         lexer="contextual",
-        propagate_positions=True,
+        propagate_positions=positions,
         maybe_placeholders=True,
     )
 
@@ -720,12 +722,13 @@ def _syntax_diag(err: UnexpectedInput, text: str, bag: DiagnosticBag) -> None:
     bag.error("RLX101", msg, pos, help=label)
 
 
-def parse_source(text: str, file: str = "<spec>",
-                 bag: DiagnosticBag | None = None) -> tuple[ast.Spec | None, DiagnosticBag]:
+def parse_source(text: str, file: str = "<spec>", bag: DiagnosticBag | None = None,
+                 positions: bool = True) -> tuple[ast.Spec | None, DiagnosticBag]:
     """Parse ``text``. Returns the AST (``None`` on a syntax error or a broken limit) and
     the diagnostics. Line breaks are normalised first (``lines.normalize_newlines``), so
     positions are those of ``normalize_newlines(text)``, which has the same lines and
-    columns as ``text`` split by ``str.splitlines``."""
+    columns as ``text`` split by ``str.splitlines``. ``positions=False`` leaves the nodes'
+    ``pos`` unset (tokens keep theirs), which parses faster: for comparing structure."""
     bag = bag or DiagnosticBag(file=file)
     if len(text) > MAX_SOURCE_BYTES:
         bag.error("RLX107", f"the spec has {len(text):,} characters; a spec may have at "
@@ -733,7 +736,7 @@ def parse_source(text: str, file: str = "<spec>",
         return None, bag
     text = normalize_newlines(text)
     try:
-        tree = _lark().parse(text)
+        tree = _lark(positions).parse(text)
     except UnexpectedInput as err:
         _syntax_diag(err, text, bag)
         return None, bag
