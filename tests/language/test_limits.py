@@ -346,3 +346,35 @@ def test_a_file_at_the_size_limit_is_read() -> None:
 
 def test_generated_codes_are_the_ones_tested_here() -> None:
     assert {"RLX107", "RLX109"} == GENERATED_CODES
+
+
+# ---- the last resort: a RecursionError anywhere in checking is a diagnostic ---------------
+
+def test_recursion_in_the_checker_is_rlx106_at_the_operation(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from pifuzz_dsl.compiler import compile as compile_module
+
+    class Exhausted:
+        def __init__(self, *args: object) -> None:
+            pass
+
+        def run(self) -> None:
+            raise RecursionError("maximum recursion depth exceeded")
+
+    monkeypatch.setattr(compile_module, "OpChecker", Exhausted)
+    r = compile_text(BASE, "r.relax")
+    assert not r.ok
+    assert [(d.code, d.line, d.column) for d in r.bag.sorted() if d.code == "RLX106"] == [
+        ("RLX106", 8, 7), ("RLX106", 12, 9)]  # the two operations' names
+
+
+def test_recursion_anywhere_else_is_rlx106_too(monkeypatch: pytest.MonkeyPatch) -> None:
+    from pifuzz_dsl.compiler import compile as compile_module
+
+    def exhausted(self: object) -> None:
+        raise RecursionError("maximum recursion depth exceeded")
+
+    monkeypatch.setattr(compile_module._Compiler, "run", exhausted)
+    r = compile_text(BASE, "r.relax")
+    assert not r.ok and r.ir is None
+    assert [d.code for d in r.bag.sorted()] == ["RLX106"]
