@@ -212,6 +212,10 @@ class ProcessExecutor:
                 self._restart()
 
     def submit(self, entry: PoolEntry) -> None:
+        if not self._futures:
+            # Nothing in flight: this state is the next to hand back. A resumed campaign's
+            # first state is not state 0, and waiting for state 0 would drop them all.
+            self._next = entry.index
         if len(self._futures) >= 2 * self.workers:
             self._result(self._next)  # the campaign collects it with ready()
         self._entries[entry.index] = entry

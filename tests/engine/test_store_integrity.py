@@ -27,6 +27,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pifuzz_dsl.engine.campaign import Campaign, CampaignOptions, resolve_oracles
+from pifuzz_dsl.engine.executors import ProcessExecutor
 from pifuzz_dsl.engine.loading import LoadError
 from pifuzz_dsl.engine.resume import check_records, remember_limits
 from pifuzz_dsl.engine.store import (
@@ -40,7 +41,12 @@ from pifuzz_dsl.engine.store import (
     plan_repair,
 )
 from pifuzz_dsl.reports.bug_replay import read_bug_records, replay_bug
-from tests.fixtures.toy_domain import GreedyToyPolicy, ToyAdapter, toy_compiled
+from tests.fixtures.toy_domain import (
+    GreedyToyPolicy,
+    ToyAdapter,
+    ToyContextFactory,
+    toy_compiled,
+)
 from tests.reports.toy_helpers import make_toy_campaign, open_toy_campaign
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -63,7 +69,8 @@ def lines(path: Path) -> list[str]:
     return path.read_text().splitlines(keepends=True)
 
 
-def resume_toy(root: Path, pool_size: int | None = POOL) -> tuple[list[str], dict[str, Any]]:
+def resume_toy(root: Path, pool_size: int | None = POOL, workers: int = 0
+               ) -> tuple[list[str], dict[str, Any]]:
     """What `pifuzz fuzz --resume` does, on the toy domain: check, repair, continue."""
     meta = json.loads((root / "campaign.json").read_text())
     adapter, compiled = ToyAdapter(), toy_compiled()
@@ -72,11 +79,14 @@ def resume_toy(root: Path, pool_size: int | None = POOL) -> tuple[list[str], dic
                            master_seed=meta["master_seed"], pool_size=pool_size)
     store, records = CampaignStore.reopen(root)
     notes = [*records["notes"], *remember_limits(root, meta, opts, records, pool_size, None)]
-    campaign = Campaign(compiled, adapter, GreedyToyPolicy(), opts, store)
+    executor = ProcessExecutor(ToyContextFactory(opts), opts.oracles, workers) if workers else None
+    campaign = Campaign(compiled, adapter, GreedyToyPolicy(), opts, store, executor=executor)
     campaign.restore(records)
     try:
         return notes, campaign.run()
     finally:
+        if executor is not None:
+            executor.close()
         store.close()
 
 
@@ -163,6 +173,22 @@ def test_the_repair_names_the_line_and_the_states(whole: Path,
     assert f"pool states {json.loads(bug_lines[9])['pool_index']}–{POOL - 1}" in plan.notes[0]
     assert plan.rejudge and plan.rejudge[0]["index"] <= victim["pool_index"]
     assert [b["id"] for b in plan.bugs] == [f"B{i:06d}" for i in range(len(plan.bugs))]
+
+
+def test_a_resume_with_worker_processes_rejudges_and_continues_the_same_way(
+    whole: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """Worker processes hand judgements back in pool order from the resumed campaign's
+    first state (they used to wait for state 0, and dropped every state of the session)."""
+    damaged = damaged_copy(whole, tmp_path_factory)
+    pool_lines = lines(damaged / POOL_FILE)
+    (damaged / POOL_FILE).write_text("".join(pool_lines[:14]))
+    data = (damaged / BUGS_FILE).read_bytes()
+    (damaged / BUGS_FILE).write_bytes(data[: len(data) // 3])
+    notes, summary = resume_toy(damaged, workers=2)
+    assert any("judged again before the campaign goes on" in n for n in notes), notes
+    assert summary["pool_size"] == POOL
+    assert_same_as(whole, damaged)
 
 
 def test_bugs_of_states_the_pool_does_not_hold_are_judged_again(
