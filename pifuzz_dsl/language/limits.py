@@ -19,9 +19,13 @@ MAX_OPERATIONS = 10_000
 """Most `relax`/`unrelax` operations in one spec (RLX109)."""
 
 MAX_DEPTH = 200
-"""Deepest tree of AST nodes (RLX106): an expression, a type or nested `for` loops.
-Everything downstream recurses once or a few times per level, so 200 levels stay well
-inside Python's default limit of 1000 frames."""
+"""Deepest tree of AST nodes (RLX106): an expression, a type or nested `for` loops. A node
+that keeps its children in a list (a call's arguments, a path's steps, a record's fields,
+a loop's body) counts two levels, as pydantic's serializer counts them. The declarations
+around such a tree add a bounded few levels, so a whole spec stays below the serializer's
+limit of about 255 (``model_dump_json`` raises past it, ``model_dump`` silently
+degrades), and everything that recurses once or a few times per level stays well inside
+Python's default limit of 1000 frames."""
 
 BALANCE_AFTER = 64
 """A flat chain of one associative operator (``a + b + ...``, ``p and q and ...``, also

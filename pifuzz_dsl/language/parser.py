@@ -174,6 +174,14 @@ _EXPRESSION_NODES = (ast.Num, ast.BoolLit, ast.Path, ast.Call, ast.Unary, ast.Bi
                      ast.Compare, ast.Quant, ast.FieldStep, ast.IndexStep)
 
 
+_LIST_NODES = (ast.Call, ast.Path, ast.RecordTypeNode, ast.SetDomain, ast.AddEffect,
+               ast.ForEffect, ast.OpDecl, ast.StateBlock, ast.HarderBlock, ast.FuzzBlock,
+               ast.AdapterDecl, ast.Spec)
+"""Nodes that hold their children in a list: pydantic's serializer (whose depth limit,
+about 255, ``model_dump_json`` raises at and ``model_dump`` silently degrades past)
+counts the list as a level of its own, so the depth counts it too."""
+
+
 def _category(node: Any) -> str:
     if isinstance(node, _EXPRESSION_NODES):
         return "expression"
@@ -193,7 +201,8 @@ def _nesting_error(node: Any) -> SpecSyntaxError:
                       "several `require`s",
     }.get(what, "nest fewer constructs")
     return SpecSyntaxError(
-        f"this {what} nests more than {MAX_DEPTH} levels deep", node.pos, code="RLX106",
+        f"this {what} is nested too deeply (more than {MAX_DEPTH} levels; a call, a path "
+        "and a record count two)", node.pos, code="RLX106",
         help=f"nothing downstream handles trees this deep; {hint}")
 
 
@@ -276,13 +285,14 @@ class _ToAst:
             elif isinstance(value, (ast.Num, ast.BoolLit)):
                 depth = 1  # a leaf, also when `- - 3` folded into the literal 3
             elif isinstance(value, ast.Node):
-                depth = deepest + 1
+                depth = deepest + (2 if isinstance(value, _LIST_NODES) else 1)
             else:
                 depth = deepest
             if too_deep is not None and isinstance(value, ast.Node) and (
                     _category(value) != _category(too_deep)):
                 raise _nesting_error(too_deep)
-            if depth > MAX_DEPTH and isinstance(value, ast.Node):
+            if (depth > MAX_DEPTH and isinstance(value, ast.Node)
+                    and _category(value) != "declaration"):
                 # report the outermost node of the too-deep expression (or type, or
                 # statement): it is the last one built before a node of another kind
                 too_deep = value

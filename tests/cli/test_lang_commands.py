@@ -306,7 +306,7 @@ def test_lint_reports_every_file_after_a_too_deep_one(tmp_path: Path) -> None:
     other = BROKEN / "rlx201_unknown_name.relax"
     r = run("lint", "--format", "concise", str(deep), str(other), str(HIGHWAY))
     assert r.exit_code == 1, r.output
-    assert "RLX106 this expression nests more than 200 levels deep" in r.output
+    assert "RLX106 this expression is nested too deeply" in r.output
     assert "rlx201_unknown_name.relax:9:35: RLX201" in r.output
     assert "in 3 files." in r.output
     _no_traceback(r)

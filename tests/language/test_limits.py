@@ -13,6 +13,7 @@ through every phase: check, IR, JSON, formatter, runtime.
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -154,18 +155,35 @@ AT_LIMIT = {
     "minus": lambda n: with_guard("- " * (n - (n % 2)) + "ego.cell + gap <= 99"),
     "abs": lambda n: with_guard("abs(" * n + "ego.cell" + ")" * n + " + gap <= 99"),
     "mixed chain": lambda n: with_guard("ego.cell" + " + gap - gap" * n + " + gap <= 99"),
-    "records": lambda n: with_state("_deep: " + "{ a: " * n + "bool" + " }" * n),
+    "records": lambda n: without_schema(with_state("deep: " + "{ a: " * n + "bool" + " }" * n)),
+    "lists": lambda n: without_schema(with_state("deep: " + "list[2] of " * n + "bool")),
+    "for loops": lambda n: with_effect("for d in cars: " * n + "d.speed += 0"),
+    "two-argument calls": lambda n: with_guard("ego.cell + " + "min(" * n + "gap" + ", 1)" * n
+                                               + " <= 99"),
 }
+
+
+def without_schema(text: str) -> str:
+    """The spec checked against its own state block (RLX209), so a type the adapter does
+    not have still compiles to IR."""
+    return text.replace("domain highway", "domain deep_types").replace(
+        'adapter "envs.highway.adapter:HighwayAdapter"\n', "")
 
 
 @pytest.mark.parametrize("name", list(AT_LIMIT))
 def test_a_tree_at_the_limit_goes_through_every_phase(name: str) -> None:
     make = AT_LIMIT[name]
     n = _max_ok(make)
-    assert n >= MAX_DEPTH // 3, n  # the limit is not hit far earlier than it should be
+    assert n >= MAX_DEPTH // 4, n  # the limit is not hit far earlier than it should be
     text = make(n)
     r = compile_text(text, "limit.relax")
     assert not [d for d in r.bag.sorted() if d.code == "RLX106"]
+    assert r.spec is not None
+    with warnings.catch_warnings():  # pydantic degrades silently (a warning) when too deep
+        warnings.simplefilter("error")
+        ast.strip_positions(r.spec)
+        ast.structure_key(r.spec)
+        r.spec.model_dump_json()
     if r.ir is not None:
         json.loads(canonical_json(r.ir))
         runtime.load_ir(r.ir, reprove=False)
