@@ -137,7 +137,7 @@ def test_an_edited_record_is_refused_or_the_edit_was_harmless(toy_dir, data):
         node = node[key]
     node[path[-1]] = value
     result = replay_bug(opened, forged, evidence=evidence)  # must not raise
-    if result.status != "failed":
+    if result.status == "verified":  # "failed" and "unverifiable" both exit 1
         assert _harmless(path) or forged == record, (path, value, result.result.checks)
 
 
