@@ -34,6 +34,7 @@ import importlib
 import importlib.abc
 import importlib.machinery
 import importlib.util
+import inspect
 import json
 import os
 import re
@@ -375,6 +376,14 @@ def resolve(target: str, role: Role, trust: Trust, recorded_sha256: str | None =
         raise _error(trust, f"adapter {target!r}: the class name must be a "
                          "plain name")
     if module is not None and _matches(module, BUILTIN_PREFIXES):
+        if role == "policy" and trust.origin != "command-line":
+            # pifuzz's packages hold no policies; what they hold that is callable with no
+            # arguments (a CLI entry point, say) must not become one because a spec or a
+            # record says so
+            raise _error(trust, f"policy {target!r}: pifuzz's own packages hold no "
+                         "policies, and a spec or a record may not name code in them "
+                         f"(docs/security.md). To run it, name it yourself with --policy "
+                         f"{target}")
         return Resolved(target, "builtin", module, attr)  # rule (a)
     project = project_config()
     own = trust.adapter_prefixes if role == "adapter" else trust.policy_prefixes
@@ -583,10 +592,23 @@ def is_code_source(source: str) -> bool:
 
 
 def resolve_attr(module: ModuleType, attr: str) -> Any:
-    """``module.a.b`` for ``attr`` = ``"a.b"``; AttributeError names the missing part."""
+    """``module.a.b`` for ``attr`` = ``"a.b"``, staying inside ``module``: a dotted path
+    may step through a class or an object defined there, never into another module it
+    imports (``trust:os.abort``), and a function or class must be the module's own, not
+    one it imported (name it where it is defined). AttributeError names a missing part;
+    TrustError a path that leaves the module."""
     obj: Any = module
-    for part in attr.split("."):
+    for i, part in enumerate(attr.split(".")):
         obj = getattr(obj, part)
+        if isinstance(obj, ModuleType):
+            raise TrustError(f"`{attr}` reaches the module {obj.__name__} through "
+                             f"{module.__name__}: name code in its own module")
+        if i == 0 and (inspect.isfunction(obj) or inspect.isclass(obj)
+                       or inspect.isbuiltin(obj)):
+            owner = getattr(obj, "__module__", None)
+            if owner != module.__name__:
+                raise TrustError(f"`{part}` is imported into {module.__name__} from "
+                                 f"{owner}: name code in the module that defines it")
     return obj
 
 

@@ -177,13 +177,14 @@ def load_callable(
     ``gate`` says who named the source (default: the user, on the command line);
     ``expected_sha256``, when given, must be the hash of the code before it runs."""
     module, attr, verified_sha = _import(source, gate, expected_sha256)
-    obj: Any = module
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise PolicyLoadError(
-                f"policy {source}: module {module.__name__} has no attribute {attr}"
-            )
-        obj = getattr(obj, part)
+    try:
+        obj: Any = trust.resolve_attr(module, attr)
+    except AttributeError:
+        raise PolicyLoadError(
+            f"policy {source}: module {module.__name__} has no attribute {attr}"
+        ) from None
+    except trust.TrustError as err:
+        raise PolicyLoadError(f"policy {source}: {err}") from None
     obj = _resolve(source, obj, allow_factory=True)
     for role, env_space in (("observation", observation_space), ("action", action_space)):
         declared = getattr(obj, f"{role}_space", None)

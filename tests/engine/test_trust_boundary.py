@@ -545,3 +545,51 @@ def test_every_ir_setting_is_validated(
     output = refused(lab["marker"], *fuzz_args(path, lab["work"] / "out"),
                      phrases=(str(path), phrase))
     assert len([line for line in output.split("error:") if line.strip()]) == 1
+
+
+# -- code reached through pifuzz's own packages (red-team findings) ----------------------
+
+THROUGH_OWN_PACKAGES = [
+    "pifuzz_dsl.trust:sys.exit",  # a module pifuzz imports, then its function
+    "pifuzz_dsl.trust:os.abort",
+    "pifuzz_dsl.policies.torchscript:torch.hub.tempfile.mkdtemp",
+    "pifuzz_dsl.cli.main:main",  # a zero-argument entry point taken for a factory
+]
+
+
+@pytest.mark.parametrize("target", THROUGH_OWN_PACKAGES)
+def test_a_spec_cannot_make_a_policy_of_code_in_pifuzz_packages(
+    lab: dict[str, Path], target: str
+) -> None:
+    spec = lab["specs"] / "own.relax"
+    spec.write_text(spec_text(policy=target))
+    refused(lab["marker"], *fuzz_args(spec, lab["work"] / "out"),
+            phrases=("pifuzz's own packages hold no policies", f"--policy {target}"))
+    assert not (lab["work"] / "out" / "bugs.jsonl").exists()
+
+
+@pytest.mark.parametrize("target", THROUGH_OWN_PACKAGES[:3])
+def test_a_campaign_cannot_make_a_policy_of_code_in_pifuzz_packages(
+    lab: dict[str, Path], campaign: Path, target: str
+) -> None:
+    edit_json(campaign / "campaign.json", lambda meta: meta["policy"].update(source=target))
+    # refused either for the module's hash (not the recorded policy's) or by the rule
+    output = refused(lab["marker"], "replay", campaign, "--all", phrases=("policy",))
+    assert ("pifuzz's own packages hold no policies" in output
+            or "differs from the campaign's" in output), output
+    meta = json.loads((campaign / "campaign.json").read_text())
+    meta["policy"]["sha256"] = None  # no recorded hash to compare: the rule alone refuses
+    (campaign / "campaign.json").write_text(json.dumps(meta))
+    refused(lab["marker"], "replay", campaign, "--all",
+            phrases=("pifuzz's own packages hold no policies",))
+
+
+@pytest.mark.parametrize("attr", ["sys.exit", "os.abort", "hashlib.sha256"])
+def test_a_dotted_policy_name_stays_inside_its_module(attr: str) -> None:
+    from pifuzz_dsl import trust
+
+    with pytest.raises(trust.TrustError, match="module"):
+        trust.resolve_attr(trust, attr)
+    with pytest.raises(trust.TrustError, match="defines it"):
+        trust.resolve_attr(trust, "dataclass")  # imported into trust, defined elsewhere
+    assert trust.resolve_attr(trust, "resolve_attr") is trust.resolve_attr
