@@ -1219,7 +1219,11 @@ class OpChecker:
                     eff_side = s if sign > 0 else ("lo" if s == "hi" else "hi")
                     direct = (sign > 0 and ti.key == key and len(ti.mono) == 1
                               and expr.kind == "path")
-                    existential = q_partial or (ti.sym is not None and ti.sym.existential)
+                    # under any quantifier but the variable's own, the comparison may
+                    # never be evaluated (an outer `all` over an empty or filtered set)
+                    own = 1 if ti.sym is not None and ti.sym.kind == "quant" else 0
+                    existential = (q_partial or len(self.guard_stack) > own
+                                   or (ti.sym is not None and ti.sym.existential))
                     # a guard on one element (by index, or a picked one) covers effects
                     # on that same element only
                     one = ti.sym is not None and ti.sym.kind in ("pick", "bind")
