@@ -156,7 +156,7 @@ def test_a_lost_garbled_or_repeated_bug_line_gives_the_same_bugs_after_resume(
     (damaged / BUGS_FILE).write_text("".join(bug_lines))
     notes, _ = resume_toy(damaged)
     assert_same_as(whole, damaged)
-    assert any(f"{BUGS_FILE}: " in note and "judged again" in note for note in notes), notes
+    assert any(note.startswith(f"{BUGS_FILE}: line ") for note in notes), notes  # said
 
 
 def test_the_repair_names_the_line_and_the_states(whole: Path,
