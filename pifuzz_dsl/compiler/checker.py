@@ -261,7 +261,11 @@ class OpChecker:
             ir = self.stmt(stmt, loop_filter=None, in_loop=False)
             if ir is not None:
                 body.append(ir)
-        self.check_bounds_and_guards()
+        try:
+            self.check_bounds_and_guards()
+        except OverflowError:
+            self.err("RLX307", "a number in this operation is too large to compute with",
+                     self.op.name_pos or self.op.pos)
         self.info.ir = {
             "name": self.op.name,
             "description": self.op.description,
@@ -274,6 +278,15 @@ class OpChecker:
 
     def stmt(self, s: Any, loop_filter: Any, in_loop: bool) -> dict[str, Any] | None:
         self.seq += 1
+        try:
+            return self.statement(s, loop_filter, in_loop)
+        except OverflowError:
+            # an exact int too large for a float, met where a bound or a step is compared
+            self.err("RLX307", "a number in this statement is too large to compute with",
+                     s.pos, help="keep numbers within the range of a double (about 1e308)")
+            return None
+
+    def statement(self, s: Any, loop_filter: Any, in_loop: bool) -> dict[str, Any] | None:
         if isinstance(s, ast.ParamStmt):
             return self.param(s)
         if isinstance(s, ast.PickStmt):

@@ -81,12 +81,15 @@ def _difficulty(x: Any, direction: str, baseline: float | None) -> float:
     """A number that is larger when the value is harder under the entry."""
     if isinstance(x, bool) or not isinstance(x, (int, float)):
         raise OrderError(f"value {x!r} is not a number")
-    if direction == "higher":
-        d = float(x)
-    elif direction == "lower":
-        d = -float(x)
-    else:
-        d = abs(float(x) - float(baseline or 0.0))
+    try:
+        if direction == "higher":
+            d = float(x)
+        elif direction == "lower":
+            d = -float(x)
+        else:
+            d = abs(float(x) - float(baseline or 0.0))
+    except OverflowError:
+        raise OrderError(f"value {x!r} is too large to rank") from None
     if math.isnan(d):
         raise OrderError("a value is NaN")
     return d
