@@ -8,9 +8,10 @@ suppresses the warnings and notes with those codes
   ``relax``/``unrelax``).
 
 Errors are never suppressed: an error means the spec is wrong (or unproven), and no IR is
-emitted, so hiding it would only hide why compilation fails. A suppression that
-suppresses nothing — its code never fires in its scope, the code does not exist, or it
-names an error — is itself reported, as the note RLX704, so that stale or mistyped
+emitted, so hiding it would only hide why compilation fails. Nor is RLX404 (an
+`unchecked` operation): `lint --strict` passing must mean every operation is proven.
+A suppression that suppresses nothing — its code never fires in its scope, the code does
+not exist, or it names an error — is itself reported, as the note RLX704, so that stale or mistyped
 suppressions do not pile up. Codes only ``lint --dynamic`` reports (RLX801) are judged
 only when the dynamic check ran.
 """
@@ -26,6 +27,10 @@ from pifuzz_dsl.language import ast
 from pifuzz_dsl.language.diagnostics import CODES, Diagnostic, DiagnosticBag
 
 UNUSED_CODE = "RLX704"
+UNSUPPRESSIBLE = frozenset({"RLX404"})
+"""Warnings a comment cannot accept: RLX404 says an operation opted out of the direction
+proof (`unchecked`), and `lint --strict` passing must mean every operation is proven, so a
+spec (perhaps someone else's) cannot make an unproven operation look clean."""
 
 _DIRECTIVE = re.compile(r"#\s*pifuzz\s*:\s*allow\b", re.IGNORECASE)
 _CODE = re.compile(r"RLX\d+", re.IGNORECASE)
@@ -120,7 +125,8 @@ def apply_suppressions(bag: DiagnosticBag, suppressions: Iterable[Suppression],
     bag.items.clear()
     for source, sink in ((pending, bag.items), (extra or [], kept)):
         for d in source:
-            hit = [s for s in sups if s.covers(d)] if d.severity != "error" else []
+            allowed = d.severity != "error" and d.code not in UNSUPPRESSIBLE
+            hit = [s for s in sups if s.covers(d)] if allowed else []
             if not hit:
                 sink.append(d)
                 continue
@@ -144,6 +150,9 @@ def _unused_message(s: Suppression, errors: set[tuple[str, int]]) -> str:
     if any(code == s.code and s.first_line <= line <= s.last_line for code, line in errors):
         return (f"`allow {s.code}` suppresses nothing: {s.code} is an error here, and "
                 "errors cannot be suppressed")
+    if s.code in UNSUPPRESSIBLE:
+        return (f"`allow {s.code}` suppresses nothing: {s.code} cannot be suppressed (an "
+                "unproven operation must stay visible to `lint --strict`)")
     where = f"in operation `{s.operation}`" if s.operation else "on this line"
     return f"`allow {s.code}` suppresses nothing: no {s.code} {where}"
 

@@ -16,7 +16,11 @@ from hypothesis import strategies as st
 
 from pifuzz_dsl.compiler.compile import CompileResult, compile_text
 from pifuzz_dsl.language.diagnostics import Diagnostic, DiagnosticBag, render
-from pifuzz_dsl.language.suppress import apply_suppressions, find_suppressions
+from pifuzz_dsl.language.suppress import (
+    UNSUPPRESSIBLE,
+    apply_suppressions,
+    find_suppressions,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 BROKEN = ROOT / "tests" / "fixtures" / "specs" / "broken"
@@ -223,7 +227,8 @@ def test_allowing_each_warning_on_its_line_silences_exactly_it(path: Path) -> No
     lines = text.splitlines()
     by_line: dict[int, set[str]] = {}
     for d in before.bag.sorted():
-        if d.severity != "error" and d.line <= len(lines) and "#" not in lines[d.line - 1]:
+        if (d.severity != "error" and d.code not in UNSUPPRESSIBLE and d.line <= len(lines)
+                and "#" not in lines[d.line - 1]):
             by_line.setdefault(d.line, set()).add(d.code)
     for line, found in by_line.items():
         lines[line - 1] += "  # pifuzz: allow " + ", ".join(sorted(found))
@@ -232,7 +237,20 @@ def test_allowing_each_warning_on_its_line_silences_exactly_it(path: Path) -> No
     def key(ds: list[Diagnostic]) -> list[tuple[str, int, int]]:
         return sorted((d.code, d.line, d.column) for d in ds)
 
-    moved = [d for d in before.bag.sorted() if d.severity != "error" and d.line in by_line]
+    moved = [d for d in before.bag.sorted()
+             if d.severity != "error" and d.code not in UNSUPPRESSIBLE and d.line in by_line]
     assert key(after.bag.suppressed) == key(moved)
     assert key(after.bag.items) == key([d for d in before.bag.sorted() if d not in moved])
     assert after.ok == before.ok
+
+
+def test_an_unchecked_operation_cannot_be_accepted_by_a_comment() -> None:
+    """`lint --strict` passing means every operation is proven: a spec's own comment
+    cannot hide that one opted out (red-team finding: `unchecked` + allow RLX404)."""
+    text = (BROKEN / "rlx404_unchecked_operation.relax").read_text(encoding="utf-8")
+    header = next(line for line in text.splitlines() if "unchecked" in line)
+    r = compile_(text.replace(header, header + "  # pifuzz: allow RLX404"))
+    assert "RLX404" in [code for code, _ in codes(r)]
+    assert not r.bag.suppressed
+    note = next(d for d in r.bag.sorted() if d.code == "RLX704")
+    assert "cannot be suppressed" in note.message
