@@ -37,6 +37,7 @@ import numpy as np
 
 from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
 from pifuzz_dsl.compiler.compile import (
+    IR_VERSION,
     READABLE_IR_VERSIONS,
     canonical_json,
     compile_bytes,
@@ -614,11 +615,10 @@ def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True, *,
     missing = [k for k in _REQUIRED_IR_KEYS if k not in ir]
     if missing:
         raise IRError(f"malformed IR: no `{'`, `'.join(missing)}`")
-    if reprove:
-        _reprove(ir, allowed_prefixes)
+    proven = _reprove(ir, allowed_prefixes) if reprove else ir
     try:
-        facts = SpecFacts.of(ir)
-        ops = [Operator(o, facts) for o in ir["operators"]]
+        facts = SpecFacts.of(proven)
+        ops = [Operator(o, facts) for o in proven["operators"]]
         adapter = ir["adapter"]
         return CompiledSpec(
             ir=ir,
@@ -673,7 +673,13 @@ def _spec_bytes(ir: dict[str, Any]) -> bytes:
                   "be checked; recompile the spec (pifuzz compile SPEC -o IR)")
 
 
-def _reprove(ir: dict[str, Any], allowed_prefixes: tuple[str, ...]) -> None:
+def _reprove(ir: dict[str, Any], allowed_prefixes: tuple[str, ...]) -> dict[str, Any]:
+    """The IR the operators run from: ``ir`` itself, once its spec compiles to it again.
+
+    An IR of an older version (a campaign folder written before the IR format changed)
+    cannot equal what today's compiler writes for its operators, so it is checked on
+    everything else, and its operators are the ones compiled again from its spec: they
+    are proven by the compiler that runs them, and the stored ones are never used."""
     data = _spec_bytes(ir)
     file = ir["source"]["file"] if isinstance(ir.get("source"), dict) else "<ir>"
     result = compile_bytes(data, str(file), allowed_prefixes)
@@ -683,13 +689,23 @@ def _reprove(ir: dict[str, Any], allowed_prefixes: tuple[str, ...]) -> None:
         raise IRError(f"the IR's spec does not compile ({why}); its operators are not "
                       "proven")
     fresh = result.ir
+    older = ir.get("ir_version") != IR_VERSION
+    skip = (*_NOT_COMPARED, "operators") if older else _NOT_COMPARED
     for key in sorted(set(fresh) | set(ir)):
-        if key in _NOT_COMPARED:
+        if key in skip:
             continue
         if canonical_json(fresh.get(key)) != canonical_json(ir.get(key)):
             raise IRError(f"the IR's `{key}` differs from what its spec source compiles to: "
                           "the IR was edited after compilation (or the adapter's schema "
                           "changed since); recompile the spec")
+    if older:
+        names = [(o.get("name"), o.get("direction")) for o in ir.get("operators", [])]
+        if names != [(o["name"], o["direction"]) for o in fresh["operators"]]:
+            raise IRError("the IR's operations differ from what its spec source compiles to: "
+                          "the IR was edited after compilation; recompile the spec")
+        return {**ir, "operators": fresh["operators"], "harder": fresh["harder"],
+                "variables": fresh["variables"]}
+    return ir
 
 
 def compile_file(path: str | Path,

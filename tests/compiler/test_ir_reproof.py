@@ -11,12 +11,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pifuzz_dsl.compiler.compile import compile_path, ir_hash
-from pifuzz_dsl.compiler.runtime import IRError, load_ir
+from pifuzz_dsl.compiler.runtime import Applied, IRError, load_ir
 
 REPO = Path(__file__).resolve().parents[2]
 SPECS = sorted((REPO / "specs").glob("*.relax"))
@@ -113,3 +114,43 @@ def test_any_edit_to_a_proven_part_is_refused(highway_ir: dict[str, Any],
     node[path[-1]] = _edit(old)
     with pytest.raises(IRError):
         load_ir(_rehash(ir))
+
+
+def _strip_helper_checks(node: Any) -> Any:
+    """The operators as the version 1 compiler wrote them (no checks on helper calls)."""
+    if isinstance(node, dict):
+        return {k: _strip_helper_checks(v) for k, v in node.items()
+                if not (node.get("k") == "helper" and k in ("checks", "returns"))}
+    if isinstance(node, list):
+        return [_strip_helper_checks(v) for v in node]
+    return node
+
+
+def test_an_old_campaigns_ir_runs_the_operators_compiled_again(
+        highway_ir: dict[str, Any], monkeypatch: pytest.MonkeyPatch) -> None:
+    """A version 1 IR (a campaign folder from before the format changed) loads: checked on
+    everything but its operators, which are compiled again from its spec and never used
+    as stored, even when they were edited."""
+    monkeypatch.chdir(REPO)
+    old = copy.deepcopy(highway_ir)
+    old["ir_version"] = 1
+    del old["spec_source"]
+    old["operators"] = _strip_helper_checks(old["operators"])
+    relax = next(o for o in old["operators"] if o["direction"] == "relax")
+    unrelax = next(o for o in old["operators"] if o["direction"] == "unrelax")
+    relax["body"], unrelax["body"] = unrelax["body"], relax["body"]  # tampered
+    loaded = load_ir(_rehash(old))
+    assert loaded.ir_hash == old["ir_hash"]  # the folder's identity is the stored IR's
+    assert [o.name for o in loaded.relaxations] == ["remove_car_ahead"]
+    view = json.loads((REPO / "tests" / "fixtures" / "views" / "highway_view.json").read_text())
+    out = loaded.relaxations[0].apply(view, np.random.default_rng(0))
+    assert isinstance(out, Applied)  # the compiled-again body: it removes a car
+    assert len(out.view["cars"]) == len(view["cars"]) - 1
+    again = copy.deepcopy(old)
+    again["operators"] = again["operators"][:1]  # an operation dropped
+    with pytest.raises(IRError, match="operations differ"):
+        load_ir(_rehash(again))
+    again = copy.deepcopy(old)
+    again["harder"] = [{**h, "direction": "fewer"} for h in again["harder"]]
+    with pytest.raises(IRError, match="harder"):
+        load_ir(_rehash(again))
