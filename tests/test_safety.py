@@ -130,6 +130,6 @@ def test_a_spec_only_reads_its_paths_and_writes_only_into_out(tmp_path: Path,
     assert all(k == "out" or k.startswith("out/") for k in written), written
     assert {k for k in written if k.startswith("out/")} == {
         f"out/{n}" for n in ("campaign.json", "spec.ir.json", "pool.jsonl", "bugs.jsonl",
-                             "errors.jsonl", "summary.json")}
+                             "errors.jsonl", "summary.json", "campaign.lock")}
     meta = json.loads((tmp_path / "out" / "campaign.json").read_text())
     assert meta["policy"]["source"].endswith("dqn.zip")

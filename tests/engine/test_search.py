@@ -124,4 +124,4 @@ def test_usage_mistakes_are_one_line(campaign: Path, args: list[str], message: s
 
 def test_missing_campaign_is_one_line(tmp_path: Path) -> None:
     code, _, stderr = run_search(tmp_path / "none")
-    assert code == 2 and "no campaign" in stderr
+    assert code == 2 and "no such campaign folder" in stderr
