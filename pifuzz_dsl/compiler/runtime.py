@@ -606,7 +606,8 @@ def load_ir(source: str | Path | dict[str, Any], verify_hash: bool = True, *,
             raise IRError(f"{source}: cannot read IR: {exc}") from None
     if not isinstance(ir, dict):
         raise IRError("IR must be a JSON object")
-    if ir.get("ir_version") not in READABLE_IR_VERSIONS:
+    version = ir.get("ir_version")
+    if type(version) is not int or version not in READABLE_IR_VERSIONS:  # not True, not 2.0
         raise IRError(f"IR version {ir.get('ir_version')!r} is not supported (this runtime "
                       f"reads versions {', '.join(map(str, READABLE_IR_VERSIONS))}); "
                       "recompile the spec")
@@ -652,6 +653,9 @@ def _spec_bytes(ir: dict[str, Any]) -> bytes:
     recorded source file, if it still has the recorded sha256."""
     sha = ir.get("spec_sha256")
     embedded = ir.get("spec_source")
+    if ir.get("ir_version") != 1 and not isinstance(embedded, str):
+        raise IRError("malformed IR: `spec_source` must be the spec's text (IR version "
+                      f"{ir.get('ir_version')} embeds it); recompile the spec")
     if isinstance(embedded, str):
         data = embedded.encode("utf-8")
         if hashlib.sha256(data).hexdigest() != sha:

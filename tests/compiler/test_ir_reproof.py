@@ -154,3 +154,21 @@ def test_an_old_campaigns_ir_runs_the_operators_compiled_again(
     again["harder"] = [{**h, "direction": "fewer"} for h in again["harder"]]
     with pytest.raises(IRError, match="harder"):
         load_ir(_rehash(again))
+
+
+@pytest.mark.parametrize("version", [True, 2.0, "2", None, [2]])
+def test_an_ir_version_must_be_an_int(highway_ir: dict[str, Any], version: Any) -> None:
+    ir = copy.deepcopy(highway_ir)
+    ir["ir_version"] = version
+    with pytest.raises(IRError, match="version"):
+        load_ir(_rehash(ir))
+
+
+@pytest.mark.parametrize("source", [5, None, ["x"]])
+def test_a_version_2_ir_must_embed_its_source(highway_ir: dict[str, Any], source: Any,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(REPO)  # where the spec file could be found: it must not be used
+    ir = copy.deepcopy(highway_ir)
+    ir["spec_source"] = source
+    with pytest.raises(IRError, match="spec_source"):
+        load_ir(_rehash(ir))
