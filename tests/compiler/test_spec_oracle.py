@@ -70,8 +70,9 @@ class _Looping:
     name, direction = "loops", "relax"
 
     def apply(self, view: Any, rng: Any, helpers: Any, check: bool = True) -> Any:
-        while True:
-            time.sleep(0.01)
+        n = 0
+        while True:  # busy: the limit counts CPU time
+            n += 1
 
 
 class _Raising:
