@@ -51,7 +51,8 @@ def format_source(data: bytes | str, file: str = "<spec>") -> FormatResult:
     if spec is None:
         return FormatResult(source, None, bag.sorted())
     out = format_spec(spec)
-    problem = _verify(spec, out, file)
+    # an unchanged text is trivially the same program (the common `fmt --check` in CI)
+    problem = None if out == text else _verify(spec, out, file)
     if problem is not None:
         return FormatResult(source, None, [], error=problem)
     return FormatResult(source, out, [])
