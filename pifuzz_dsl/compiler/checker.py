@@ -218,7 +218,14 @@ class OpChecker:
         self.steps: dict[str, float] = {}  # RLX503: movement per key in one application
         self.step_warned: set[str] = set()
         self.removed: set[str] = set()
-        self.conjuncts: list[ExprFact] = []  # facts of the left side of an enclosing `and`
+        # guard facts by the expression they bound, to narrow it where it comes again
+        # (the tightest per statement and side: a long `and` of guards on one expression
+        # costs one entry, not one per guard)
+        self.facts_by_expr: dict[str, dict[tuple[str, int], ExprFact]] = {}
+        # facts of the left side of an enclosing `and`, usable in its right side: per
+        # (expression, side) a stack whose top is the tightest so far
+        self.conjuncts: dict[tuple[str, str], list[ExprFact]] = {}
+        self.conjunct_log: list[tuple[str, str]] = []
         self.cur_filter: Any = None  # the loop filter and target of the effect in hand
         self.cur_target = ""
 
@@ -885,9 +892,11 @@ class OpChecker:
         <= 99`` then ``free(lane, ego.cell + gap)``)."""
         want = _key(dump(e))
         lo, hi = iv.lo, iv.hi
-        for ef in [*self.info.expr_facts, *self.conjuncts]:
-            if ef.dump != want or (ef.seq >= self.seq and ef not in self.conjuncts):
-                continue
+        earlier = [ef for (_, seq), ef in self.facts_by_expr.get(want, {}).items()
+                   if seq < self.seq]
+        inner = [stack[-1] for side in ("lo", "hi")
+                 if (stack := self.conjuncts.get((want, side)))]
+        for ef in [*earlier, *inner]:
             if any(ef.seq < s < self.seq and affects(w, r) for s, w in self.writes
                    for r in ef.reads):
                 continue
@@ -944,7 +953,7 @@ class OpChecker:
                          f"{ti.interval.text()}", e.pos,
                          help="keep numbers within the range of a double")
                 return None
-            if ((self.info.expr_facts or self.conjuncts) and not self.loops
+            if ((self.facts_by_expr or self.conjunct_log) and not self.loops
                     and e.kind in ("binary", "path", "call", "unary")):
                 ti.interval = self.narrow(e, ti.interval)
         return r
@@ -1126,16 +1135,22 @@ class OpChecker:
             saved = self.guard_mode
             if b.op == "or":
                 self.guard_mode = 0
-            n_facts, n_conj = len(self.info.expr_facts), len(self.conjuncts)
+            n_facts, n_conj = len(self.info.expr_facts), len(self.conjunct_log)
             try:
                 ra = self.condition(b.left)
                 if b.op == "and" and self.guard_mode > 0 and not self.guard_stack:
                     # `a and b` evaluates b only where a holds: a's bounds apply inside b
-                    self.conjuncts.extend(self.info.expr_facts[n_facts:])
+                    for ef in self.info.expr_facts[n_facts:]:
+                        stack = self.conjuncts.setdefault((ef.dump, ef.side), [])
+                        top = stack[-1] if stack else None
+                        tighter = top is not None and _tighter(top.bound, ef.bound, ef.side)
+                        stack.append(top if tighter else ef)  # type: ignore[arg-type]
+                        self.conjunct_log.append((ef.dump, ef.side))
                 rb = self.condition(b.right)
             finally:
                 self.guard_mode = saved
-                del self.conjuncts[n_conj:]
+                while len(self.conjunct_log) > n_conj:
+                    self.conjuncts[self.conjunct_log.pop()].pop()
             if ra is None or rb is None:
                 return None
             (la, ta), (lb, tb) = ra, rb
@@ -1226,8 +1241,12 @@ class OpChecker:
             for s in ("lo", "hi") if side == "both" else (side,):
                 bound = other.interval.hi if s == "hi" else other.interval.lo
                 if top:
-                    self.info.expr_facts.append(
-                        ExprFact(_key(dump(expr)), s, bound, self.guard_seq, reads))
+                    fact = ExprFact(_key(dump(expr)), s, bound, self.guard_seq, reads)
+                    self.info.expr_facts.append(fact)
+                    same = self.facts_by_expr.setdefault(fact.dump, {})
+                    old = same.get((s, fact.seq))
+                    if old is None or not _tighter(old.bound, bound, s):
+                        same[(s, fact.seq)] = fact
                 for key, (sign, partial, filt) in ti.mono.items():
                     eff_side = s if sign > 0 else ("lo" if s == "hi" else "hi")
                     direct = (sign > 0 and ti.key == key and len(ti.mono) == 1
