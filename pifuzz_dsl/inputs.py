@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 import stat
 
-__all__ = ["InputFileError", "describe_size", "read_input_file"]
+__all__ = ["InputFileError", "describe_size", "open_input_file", "read_input_file"]
 
 _CHUNK = 1 << 20
 
@@ -101,29 +101,9 @@ def read_input_file(path: str | os.PathLike[str], *, what: str, max_bytes: int) 
     """
     if max_bytes < 0:
         raise ValueError("max_bytes must be non-negative")
-    name = os.fspath(path)
-    if isinstance(name, bytes):  # pragma: no cover - callers pass str paths
-        name = name.decode("utf-8", "backslashreplace")
+    name = _name(path)
+    fd = open_input_file(name, what=what, max_bytes=max_bytes)
     try:
-        st = os.stat(name)
-    except OSError as exc:
-        raise _os_error(name, exc, what) from None
-    except ValueError:  # e.g. an embedded NUL in the path
-        raise InputFileError(f"{name!r}: not a valid path", name) from None
-    if not stat.S_ISREG(st.st_mode):
-        raise _not_regular(name, st.st_mode, what)
-    if st.st_size > max_bytes:
-        raise _too_large(name, what, max_bytes, st.st_size)
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
-    flags |= getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
-    try:
-        fd = os.open(name, flags)
-    except OSError as exc:
-        raise _os_error(name, exc, what) from None
-    try:
-        st = os.fstat(fd)  # the file actually opened, not the one stat saw
-        if not stat.S_ISREG(st.st_mode):
-            raise _not_regular(name, st.st_mode, what)
         chunks: list[bytes] = []
         total = 0
         while total <= max_bytes:
@@ -145,4 +125,47 @@ def read_input_file(path: str | os.PathLike[str], *, what: str, max_bytes: int) 
         raise _os_error(name, exc, what) from None
     finally:
         os.close(fd)
+
+
+def _name(path: str | os.PathLike[str]) -> str:
+    name = os.fspath(path)
+    if isinstance(name, bytes):  # pragma: no cover - callers pass str paths
+        name = name.decode("utf-8", "backslashreplace")
+    return name
+
+
+def open_input_file(path: str | os.PathLike[str], *, what: str,
+                    max_bytes: int | None = None) -> int:
+    """A read-only descriptor of the regular file ``path`` (the caller closes it).
+
+    ``os.stat`` must report a regular file before the file is opened (a FIFO's ``open``
+    would block), it is opened with ``O_NONBLOCK`` and checked again with ``fstat``; with
+    ``max_bytes`` a larger file is refused. Raises ``InputFileError`` like
+    ``read_input_file``. For files read piece by piece (JSONL records, line by line)."""
+    name = _name(path)
+    try:
+        st = os.stat(name)
+    except OSError as exc:
+        raise _os_error(name, exc, what) from None
+    except ValueError:  # e.g. an embedded NUL in the path
+        raise InputFileError(f"{name!r}: not a valid path", name) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise _not_regular(name, st.st_mode, what)
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise _too_large(name, what, max_bytes, st.st_size)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    flags |= getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(name, flags)
+    except OSError as exc:
+        raise _os_error(name, exc, what) from None
+    try:
+        st = os.fstat(fd)  # the file actually opened, not the one stat saw
+    except OSError as exc:
+        os.close(fd)
+        raise _os_error(name, exc, what) from None
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise _not_regular(name, st.st_mode, what)
+    return fd
 

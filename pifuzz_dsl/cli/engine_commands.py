@@ -33,6 +33,7 @@ from pifuzz_dsl.engine.loading import (
     LoadedSpec,
     LoadError,
     SpecContextFactory,
+    campaign_policy_source,
     campaign_trust,
     load_adapter,
     load_spec_or_ir,
@@ -332,7 +333,7 @@ def fuzz(
             recorded_sha = meta["policy"].get("sha256")
             expected_sha = recorded_sha if isinstance(recorded_sha, str) else None
             if policy is None:
-                policy_source = str(meta["policy"]["source"])
+                policy_source = campaign_policy_source(meta)  # from any working folder
                 policy_gate = replace(gate, named_by=f"{gate.named_by} (policy.source)")
                 trust.check_policy_source(policy_source, expected_sha, policy_gate)
             else:

@@ -28,6 +28,7 @@ TRUST_PICKLE_HELP = (
     "CODE stored in the file. Only for files you trust; without it pifuzz never unpickles."
 )
 
+BUGS_FILE = "bugs.jsonl"
 EXIT_NOT_REPRODUCED = 1
 EXIT_USAGE = 2
 
@@ -197,14 +198,17 @@ def replay(
 
 def _meta(root: Path) -> dict:
     """campaign.json as read before anything is loaded (the policy hash is checked
-    against it first); a missing or unreadable one is left to the loader to report."""
-    import json
+    against it first): a regular file under a size limit, its fields checked, else a
+    ``ReplayUsageError`` naming the file (and field). A missing one is left to the loader."""
+    from pifuzz_dsl.engine.store import CAMPAIGN_FILE, StoreError, read_campaign_record
+    from pifuzz_dsl.reports.bug_replay import ReplayUsageError
 
-    try:
-        data = json.loads((root / "campaign.json").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
+    if not (root / CAMPAIGN_FILE).exists() and not (root / CAMPAIGN_FILE).is_symlink():
         return {"policy": {"source": ""}}
-    return data if isinstance(data, dict) else {"policy": {"source": ""}}
+    try:
+        return read_campaign_record(root)
+    except StoreError as err:
+        raise ReplayUsageError(str(err)) from None
 
 
 def _failure(result: BugReplay) -> str:
@@ -219,12 +223,13 @@ def _failure(result: BugReplay) -> str:
 def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
     """Verify each record in file order against one campaign evidence (the pool, the
     operators' candidate streams and the runs records share are computed once)."""
+    from pifuzz_dsl.engine.store import StoreError, live_writer, scan_jsonl
     from pifuzz_dsl.reports.bug_replay import (
         ReplayUsageError,
         bugs_file,
         campaign_evidence,
         check_policy_file,
-        read_bug_records,
+        integrity_problems,
         replay_bug,
         tally,
     )
@@ -232,10 +237,17 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
     console = Console(highlight=False)
     try:
         path = bugs_file(bugs)
-        records = read_bug_records(path)
+        try:
+            scan = scan_jsonl(path)  # a regular file, line by line; damage is reported
+        except StoreError as err:
+            raise ReplayUsageError(str(err)) from None
+        records = scan.records
         note = check_policy_file(path.parent, _meta(path.parent))
         opened = open_campaign(path.parent, trust_pickle=trust_pickle)
         evidence = campaign_evidence(opened)
+        writing = live_writer(path.parent) is not None
+        problems = integrity_problems(path.parent, scan, evidence.pool, writing,
+                                      evidence.dedup_tolerance)
     except (ReplayUsageError, LoadError) as err:
         raise _fail(str(err)) from None
     if note:
@@ -264,7 +276,12 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
     for reason, n in sorted(reasons.items()):
         console.print(f"[yellow]not verifiable[/] {n} records: {escape(reason)}",
                       soft_wrap=True)
-    if failed or unverifiable:
+    if problems:
+        console.print(f"[bold red]{len(problems)} integrity check(s) of {BUGS_FILE} "
+                      "failed[/] (the file was torn, edited or cut short):")
+    for problem in problems:
+        console.print(f"[red]✗[/] {escape(problem)}", soft_wrap=True)
+    if failed or unverifiable or problems:
         raise typer.Exit(EXIT_NOT_REPRODUCED)
 
 

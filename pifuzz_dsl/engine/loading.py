@@ -30,6 +30,8 @@ from pifuzz_dsl.engine.store import (
     IR_FILE,
     POOL_FILE,
     SUMMARY_FILE,
+    StoreError,
+    read_campaign_record,
 )
 from pifuzz_dsl.inputs import InputFileError, read_input_file
 
@@ -346,17 +348,23 @@ def read_campaign(root: Path) -> dict[str, Any]:
         path = root / name
         if os.path.lexists(path) and not path.is_file():
             raise LoadError(f"{path}: not a regular file; a campaign's records must be files")
-    data = read_input(meta_path, "campaign file", MAX_CAMPAIGN_BYTES)
     try:
-        meta = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
-        raise LoadError(f"{meta_path}: unreadable campaign record ({err})") from None
-    if not isinstance(meta, dict):
-        raise LoadError(f"{meta_path}: unreadable campaign record (not a JSON object)")
-    if not isinstance(meta.get("policy"), dict) or not isinstance(
-            meta["policy"].get("source"), str):
-        raise LoadError(f"{meta_path}: names no policy (policy.source)")
+        meta = read_campaign_record(root)
+    except StoreError as err:
+        raise LoadError(str(err)) from None
     return meta
+
+
+def campaign_policy_source(meta: dict[str, Any]) -> str:
+    """The policy ``campaign.json`` names: ``policy.source``, or ``policy.resolved`` (its
+    absolute path) when the source is a model file named relative to where the campaign
+    ran and this process runs elsewhere."""
+    policy_source = str(meta["policy"]["source"])
+    resolved = meta["policy"].get("resolved")
+    if not Path(policy_source).exists() and isinstance(resolved, str) \
+            and Path(resolved).exists() and not trust.is_code_source(policy_source):
+        return resolved
+    return policy_source
 
 
 def open_campaign(
@@ -386,11 +394,7 @@ def open_campaign(
     if policy is not None:
         policy_source, policy_gate = policy, trust.Trust(flags="replay")
     else:
-        policy_source = meta["policy"]["source"]
-        resolved = meta["policy"].get("resolved")
-        if not Path(policy_source).exists() and isinstance(resolved, str) \
-                and Path(resolved).exists() and not trust.is_code_source(policy_source):
-            policy_source = resolved  # a model file named relative to where the campaign ran
+        policy_source = campaign_policy_source(meta)
         policy_gate = replace(gate, named_by=f"{root / CAMPAIGN_FILE} (policy.source)")
         try:  # before the adapter, the IR, anything: the policy is the record's claim
             trust.check_policy_source(policy_source, recorded_sha, policy_gate)

@@ -12,7 +12,6 @@ remembered from the campaign's start unless given anew.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,8 @@ from pifuzz_dsl.engine.store import (
     IR_FILE,
     POOL_FILE,
     CampaignLock,
+    StoreError,
+    read_campaign_record,
     scan_jsonl,
     write_json_atomic,
 )
@@ -46,9 +47,9 @@ def read_campaign_meta(root: Path) -> dict[str, Any]:
     if not path.exists():
         raise LoadError(f"{root} holds no campaign (no {CAMPAIGN_FILE}); nothing to resume")
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise LoadError(f"{path}: unreadable campaign record ({err})") from None
+        meta = read_campaign_record(root)  # a regular file, its fields checked
+    except StoreError as err:
+        raise LoadError(str(err)) from None
     needed = ("spec", "policy", "master_seed", "oracles", "options")
     if not isinstance(meta, dict) or any(k not in meta for k in needed):
         raise LoadError(f"{path}: not a pifuzz campaign record (missing fields); cannot resume")
@@ -62,6 +63,9 @@ def plan_resume(
     recorded IR hash), else the IR copy kept in the folder."""
     meta = read_campaign_meta(root)
     recorded = meta["spec"].get("ir_hash")
+    if not isinstance(recorded, str):
+        raise LoadError(f"{root / CAMPAIGN_FILE}: records no spec.ir_hash, so the spec "
+                        "cannot be checked against the campaign's; cannot resume")
     loaded = load_spec_or_ir(spec if spec is not None else root / IR_FILE, allowed_prefixes)
     if loaded.compiled.ir_hash != recorded:
         raise LoadError(

@@ -31,11 +31,17 @@ from __future__ import annotations
 
 import fcntl
 import json
+import math
 import os
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Annotated, Any, TextIO
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from pifuzz_dsl.inputs import InputFileError, describe_size, open_input_file, read_input_file
 
 CAMPAIGN_FILE = "campaign.json"
 POOL_FILE = "pool.jsonl"
@@ -46,8 +52,76 @@ IR_FILE = "spec.ir.json"
 LOCK_FILE = "campaign.lock"
 
 
+MAX_JSON_FILE_BYTES = 16 * 1024 * 1024
+"""``campaign.json`` or ``summary.json`` larger than this is refused (they are KiB)."""
+MAX_RECORD_BYTES = 64 * 1024 * 1024
+"""One line of a JSONL file longer than this is refused (records are KiB to a few MiB)."""
+
+
 class StoreError(Exception):
     """The campaign folder cannot be used (it holds another campaign, it is unreadable)."""
+
+
+class CampaignFileError(StoreError):
+    """A campaign file is not a regular file, is too large, or holds a malformed value;
+    the message is one line naming the file (and the line and field)."""
+
+
+# -- reading campaign files: the one way every command opens them -------------------------
+def read_json_file(path: Path, what: str = "campaign file",
+                   max_bytes: int | None = None) -> Any:
+    """The JSON value of the regular file ``path`` (never a FIFO or a device; at most
+    ``max_bytes``), or a ``CampaignFileError`` naming it."""
+    limit = MAX_JSON_FILE_BYTES if max_bytes is None else max_bytes
+    try:
+        data = read_input_file(path, what=what, max_bytes=limit)
+    except InputFileError as err:
+        raise CampaignFileError(str(err)) from None
+    try:
+        return json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
+        raise CampaignFileError(f"{path}: unreadable {what} ({err})") from None
+
+
+def iter_lines(path: Path, max_line: int | None = None) -> Iterator[tuple[int, str, bool]]:
+    """``(number, text, ended)`` for each line of the regular file ``path``, one at a time
+    (1-based numbers; ``ended``: the line has its end of line). A FIFO, a device or a
+    line longer than ``max_line`` bytes is a ``CampaignFileError``; bytes that are not
+    UTF-8 are replaced (the line then is not JSON)."""
+    try:
+        fd = open_input_file(path, what="campaign record file")
+    except InputFileError as err:
+        raise CampaignFileError(str(err)) from None
+    if max_line is None:
+        max_line = MAX_RECORD_BYTES
+    with os.fdopen(fd, "rb") as fh:
+        number = 0
+        while True:
+            try:
+                raw = fh.readline(max_line + 1)
+            except OSError as err:
+                raise CampaignFileError(
+                    f"{path}: cannot read ({err.strerror or err})") from None
+            if not raw:
+                return
+            number += 1
+            ended = raw.endswith(b"\n")
+            if not ended and len(raw) > max_line:
+                raise CampaignFileError(
+                    f"{path}:{number}: line longer than {describe_size(max_line)}; not a "
+                    "campaign record")
+            text = raw.decode("utf-8", errors="replace")
+            yield number, text[:-1] if ended else text, ended
+
+
+def _record(line: str) -> tuple[Any, str | None]:
+    """The JSON value of a line, or why it is none."""
+    try:
+        return json.loads(line), None
+    except ValueError as err:
+        return None, f"is not a JSON record ({getattr(err, 'msg', err)})"
+    except RecursionError:
+        return None, "is not a JSON record (nested too deeply)"
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -61,23 +135,26 @@ def write_json_atomic(path: Path, data: Any) -> None:
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """All complete records of a JSONL file; a torn last line is dropped."""
-    if not path.exists():
+    """All complete records of a JSONL file; a torn last line is dropped. A line that is
+    not a JSON object (anywhere but a torn last line) is a ``StoreError`` naming it."""
+    if not os.path.lexists(path):
         return []
     records: list[dict[str, Any]] = []
-    with path.open("r", encoding="utf-8") as fh:
-        lines = fh.read().split("\n")
-    # A file written by this module ends with "\n": the final element is then empty.
-    complete, tail = lines[:-1], lines[-1]
-    for number, line in enumerate(complete, start=1):
+    pending: str | None = None  # a bad complete line: an error unless it is the last
+    for number, line, ended in iter_lines(path):
+        if pending is not None:
+            raise StoreError(pending)
+        if not ended:
+            break  # torn write at the end (no end of line): dropped
         if not line.strip():
             continue
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError as err:
-            if number == len(complete) and not tail:
-                break  # torn write followed by nothing: drop it
-            raise StoreError(f"{path}:{number}: not a JSON record ({err.msg})") from None
+        record, why = _record(line)
+        if why is not None:
+            pending = f"{path}:{number}: {why.removeprefix('is ')}"
+            continue
+        if not isinstance(record, dict):
+            raise CampaignFileError(f"{path}:{number}: not a JSON object (a record must be one)")
+        records.append(record)
     return records
 
 
@@ -117,26 +194,30 @@ class JsonlScan:
 
 def scan_jsonl(path: Path) -> JsonlScan:
     """The records of ``path`` before its first damaged line, and where that is."""
-    if not path.exists():
+    if not os.path.lexists(path):
         return JsonlScan([])
-    with path.open("r", encoding="utf-8", errors="replace") as fh:
-        lines = fh.read().split("\n")
-    complete, tail = lines[:-1], lines[-1]
     records: list[dict[str, Any]] = []
-    for number, line in enumerate(complete, start=1):
+    damaged: tuple[int, str] | None = None
+    after = 0
+    for number, line, ended in iter_lines(path):
+        if damaged is not None:
+            after += bool(ended or line.strip())
+            continue
+        if not ended:
+            if line.strip():
+                return JsonlScan(records, number, "is torn (no end of line)", 0, True)
+            break
         if not line.strip():
             continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError as err:
-            return JsonlScan(records, number, f"is not a JSON record ({err.msg})",
-                             len(complete) - number + bool(tail.strip()))
-        if not isinstance(record, dict):
-            return JsonlScan(records, number, "is not a JSON object",
-                             len(complete) - number + bool(tail.strip()))
+        record, why = _record(line)
+        if why is None and not isinstance(record, dict):
+            why = "is not a JSON object"
+        if why is not None:
+            damaged = (number, why)
+            continue
         records.append(record)
-    if tail.strip():
-        return JsonlScan(records, len(complete) + 1, "is torn (no end of line)", 0, True)
+    if damaged is not None:
+        return JsonlScan(records, damaged[0], damaged[1], after)
     return JsonlScan(records)
 
 
@@ -399,27 +480,36 @@ def plan_repair(root: Path) -> RepairPlan:
     # look complete, so that state is judged again unless a later state's bugs follow.
     uncertain = in_pool[-1]["pool_index"] if in_pool and not beyond else None
     first_bad = kept
+    counted_short: tuple[int, int] | None = None  # (found, expected) of first_bad
     for record in pool:
         i = record["index"]
         judged = record.get("judgement") if isinstance(record.get("judgement"), dict) else {}
         expected = judged.get("bugs")
+        old_record = False
         if isinstance(expected, int) and not isinstance(expected, bool):
             complete = found[i] == expected
+            counted_short = (found[i], expected)
         else:  # older records: every flagged oracle must have a bug record here
             flagged = {o for o, v in (record.get("verdicts") or {}).items() if v}
             complete = oracles_seen.get(i, set()) == flagged and i != uncertain
+            old_record = True
         if not complete:
             first_bad = i
             break
+    else:
+        old_record = False
     if damage is not None or first_bad < kept:
         lost = [r["index"] for r in pool[first_bad:]]
         if damage is not None:
             where = f"line {damage} {problem}"
         elif torn_bug:
             where = f"line {bugs_scan.damaged_line} {bugs_scan.reason}"
-        elif first_bad == uncertain:
+        elif old_record and first_bad == uncertain:
             where = (f"the pool records (written by an older pifuzz) do not count their bugs, "
                      f"so the last bug records, of pool state {first_bad}, may be cut short")
+        elif not old_record and counted_short is not None:
+            where = (f"pool state {first_bad} has {counted_short[0]} bug records where its "
+                     f"pool record ({POOL_FILE}, judgement.bugs) counts {counted_short[1]}")
         else:
             where = "bug records are missing"
         redone = sum(b["pool_index"] >= first_bad for b in in_pool)
@@ -458,27 +548,109 @@ def plan_repair(root: Path) -> RepairPlan:
 def _line_of(path: Path, position: int) -> int:
     """The 1-based line number of the ``position``-th non-blank line of ``path``."""
     seen = -1
-    with path.open("r", encoding="utf-8", errors="replace") as fh:
-        for number, line in enumerate(fh, start=1):
-            if line.strip():
-                seen += 1
-                if seen == position:
-                    return number
+    for number, line, _ in iter_lines(path):
+        if line.strip():
+            seen += 1
+            if seen == position:
+                return number
     return position + 1
 
 
+# -- campaign.json's shape (a boundary: the folder is a file anyone can edit) ---------------
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="allow", strict=True)
+
+
+_Alpha = Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]
+_NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+_Positive = Annotated[int, Field(gt=0)]
+
+
+class CampaignOptions(_Strict):
+    alpha: _Alpha | None = None
+    dedup_tolerance: _NonNegative | None = None
+    pool_size: _Positive | None = None
+    time_limit: _NonNegative | None = None
+    total_time_limit: _NonNegative | None = None
+    max_trials: Annotated[int, Field(ge=0)] | None = None
+    chunk: _Positive | None = None
+    batched: bool = True
+    allowed_adapter_modules: list[str] = []
+    allowed_policy_modules: list[str] = []
+
+
+class CampaignPolicy(_Strict):
+    source: str
+    sha256: str | None = None
+    resolved: str | None = None
+
+
+class CampaignSpec(_Strict):
+    ir_hash: str | None = None
+    source: str | None = None
+    sha256: str | None = None
+    adapter: str | None = None
+    domain: str | None = None
+    adapter_kwargs: dict[str, Any] | None = None
+
+
+class CampaignRecord(_Strict):
+    master_seed: Annotated[int, Field(ge=0)]
+    oracles: list[str]
+    options: CampaignOptions = CampaignOptions()
+    policy: CampaignPolicy
+    spec: CampaignSpec
+    settings: dict[str, Any] | None = None
+    trust: dict[str, Any] | None = None
+    versions: dict[str, Any] | None = None
+
+
+def field_error(err: ValidationError) -> str:
+    """The first error of ``err``: ``options.alpha: Input should be less than 1 (got 5.0)``."""
+    first = err.errors()[0]
+    where = ".".join(str(part) for part in first["loc"]) or "(the record)"
+    got = repr(first.get("input"))
+    got = got if len(got) <= 60 else got[:57] + "..."
+    return f"{where}: {first['msg']} (got {got})"
+
+
+def check_campaign_record(meta: Any, path: Path) -> dict[str, Any]:
+    """``meta`` (campaign.json's value) if it has the shape and ranges of a campaign
+    record, else a ``CampaignFileError`` naming the file and the field."""
+    if not isinstance(meta, dict):
+        raise CampaignFileError(f"{path}: not a campaign record (not a JSON object)")
+    try:
+        CampaignRecord.model_validate(meta)
+    except ValidationError as err:
+        raise CampaignFileError(f"{path}: {field_error(err)}") from None
+    return meta
+
+
+def read_campaign_record(root: Path) -> dict[str, Any]:
+    """``root``'s ``campaign.json``, read as a regular file under a size limit and
+    checked (``check_campaign_record``)."""
+    path = Path(root) / CAMPAIGN_FILE
+    return check_campaign_record(read_json_file(path), path)
+
+
+def finite_number(value: Any) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value))
+
+
 def load_campaign(root: Path) -> dict[str, Any]:
-    """Read a campaign folder: settings, pool, bugs, summary."""
+    """Read a campaign folder: settings, pool, bugs, summary (every file through the
+    regular-file, size-limited readers above)."""
     root = Path(root)
     path = root / CAMPAIGN_FILE
-    if not path.exists():
+    if not os.path.lexists(path):
         raise StoreError(f"{root} holds no campaign (no {CAMPAIGN_FILE})")
-    try:
-        campaign = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as err:
-        raise StoreError(f"{path}: unreadable ({err})") from None
+    campaign = read_json_file(path)  # its fields: check_campaign_record (report, replay)
     summary_path = root / SUMMARY_FILE
-    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    summary = (read_json_file(summary_path, "summary file")
+               if os.path.lexists(summary_path) else None)
+    if summary is not None and not isinstance(summary, dict):
+        raise CampaignFileError(f"{summary_path}: not a JSON object")
     return {
         "campaign": campaign,
         "pool": read_jsonl(root / POOL_FILE),

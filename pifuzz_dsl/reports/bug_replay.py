@@ -21,11 +21,21 @@ from pathlib import Path
 from typing import Any
 
 from pifuzz_dsl.engine.adapter import Run
-from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE
+from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE, DuplicateFilter
 from pifuzz_dsl.engine.loading import OpenedCampaign
 from pifuzz_dsl.engine.replay import CampaignEvidence, ReplayResult, Status, verify_bug
 from pifuzz_dsl.engine.rollout import Rollouts, run_failed
-from pifuzz_dsl.engine.store import BUGS_FILE, CAMPAIGN_FILE, POOL_FILE, StoreError, read_jsonl
+from pifuzz_dsl.engine.store import (
+    BUGS_FILE,
+    CAMPAIGN_FILE,
+    IR_FILE,
+    POOL_FILE,
+    SUMMARY_FILE,
+    JsonlScan,
+    StoreError,
+    read_json_file,
+    read_jsonl,
+)
 from pifuzz_dsl.reports.replay_render import RunToRender
 
 
@@ -164,6 +174,12 @@ def campaign_evidence(opened: OpenedCampaign) -> CampaignEvidence:
     recorded_ir = (meta.get("spec") or {}).get("ir_hash") if isinstance(meta.get("spec"),
                                                                          dict) else None
     actual_ir = getattr(compiled, "ir_hash", None)
+    if actual_ir is not None and not isinstance(recorded_ir, str):
+        raise ReplayUsageError(
+            f"{opened.root / CAMPAIGN_FILE}: records no spec.ir_hash, so the IR copy "
+            f"({IR_FILE}) cannot be checked against it; the folder was edited or is not "
+            "a campaign"
+        )
     if recorded_ir is not None and actual_ir is not None and recorded_ir != actual_ir:
         raise ReplayUsageError(
             f"{opened.root}: the IR copy's hash {actual_ir} differs from campaign.json's "
@@ -323,3 +339,117 @@ def check_policy_file(root: Path, meta: dict[str, Any]) -> str | None:
         )
     return None
 
+
+
+# -- the bug file as a whole: nothing torn, repeated, reordered or missing -------------------
+RECORD_KEYS = frozenset({"id", "oracle", "kind", "pool_index", "pool_size", "seed", "state",
+                         "witness", "outcomes", "evidence", "identity", "unique",
+                         "duplicate_of", "elapsed_s"})
+"""The keys ``Campaign._record_bug`` writes; any other is an edit replay cannot verify."""
+
+def integrity_problems(root: Path, scan: JsonlScan, pool: dict[int, dict[str, Any]],
+                       writing: bool = False,
+                       tolerance: float = DEFAULT_TOLERANCE) -> list[str]:
+    """What is wrong with ``bugs.jsonl`` as a whole (each a failed integrity check): a
+    torn or unreadable line, a repeated id, ids out of sequence (``B000000``, ``B000001``,
+    ... in file order), and per pool state a number of bug records other than the pool
+    record's ``judgement.bugs`` (where recorded), or a total other than summary.json's;
+    and ``unique``/``duplicate_of`` other than the duplicate filter gives (`dedup_problems`).
+    ``writing``: a campaign is being written now, so a torn last line is routine and
+    only the states before the last one a bug record names are counted."""
+    path = root / BUGS_FILE
+    problems: list[str] = []
+    if scan.damaged_line is not None and not (scan.torn_tail and writing):
+        problems.append(f"{path}: line {scan.damaged_line} {scan.reason}"
+                        + (f" ({scan.lines_after} lines after it not read)"
+                           if scan.lines_after else ""))
+    seen: dict[str, int] = {}
+    out_of_sequence: list[str] = []
+    for position, record in enumerate(scan.records):
+        rid = record.get("id")
+        key = str(rid)
+        if key in seen:
+            problems.append(f"{path}: id {rid!r} is repeated (records {seen[key]} and "
+                            f"{position})")
+        else:
+            seen[key] = position
+        if rid != f"B{position:06d}":
+            out_of_sequence.append(f"record {position} has id {rid!r}")
+    if out_of_sequence:
+        more = len(out_of_sequence) - 3
+        problems.append(f"{path}: ids out of sequence ({'; '.join(out_of_sequence[:3])}"
+                        + (f"; {more} more" if more > 0 else "") + ")")
+    found: dict[int, int] = {}
+    for record in scan.records:
+        index = record.get("pool_index")
+        if isinstance(index, int) and not isinstance(index, bool):
+            found[index] = found.get(index, 0) + 1
+    # Beside a writer, the pool was read after bugs.jsonl: states judged in between have
+    # bug records this scan did not see. Bugs come before their state's pool record, so
+    # the states before the last one a scanned bug names were complete at the scan.
+    checked = (max(found, default=-1) if writing else None)
+    wrong: list[str] = []
+    for index in sorted(pool):
+        if checked is not None and index >= checked:
+            break
+        judged = pool[index].get("judgement")
+        expected = judged.get("bugs") if isinstance(judged, dict) else None
+        if isinstance(expected, int) and not isinstance(expected, bool) \
+                and found.get(index, 0) != expected:
+            wrong.append(f"pool state {index}: {found.get(index, 0)} bug records, its pool "
+                         f"record counts {expected}")
+    if wrong:
+        more = len(wrong) - 3
+        problems.append(f"{path}: bug records missing or extra ({'; '.join(wrong[:3])}"
+                        + (f"; {more} more states" if more > 0 else "") + ")")
+    problems.extend(dedup_problems(path, scan.records, tolerance))
+    strange = [f"{r.get('id', f'record {n}')}: {', '.join(sorted(map(str, set(r) - RECORD_KEYS)))}"
+               for n, r in enumerate(scan.records) if set(r) - RECORD_KEYS]
+    if strange:
+        more = len(strange) - 3
+        problems.append(f"{path}: keys no bug record has, so not verified "
+                        f"({'; '.join(strange[:3])}" + (f"; {more} more" if more > 0 else "")
+                        + ")")
+    summary_path = root / SUMMARY_FILE
+    if not writing and summary_path.exists():
+        try:
+            summary = read_json_file(summary_path, "summary file")
+        except StoreError as err:
+            raise ReplayUsageError(str(err)) from None
+        table = summary.get("oracles") if isinstance(summary, dict) else None
+        if isinstance(table, dict):
+            counted = [v.get("bugs") for v in table.values() if isinstance(v, dict)]
+            if all(isinstance(n, int) and not isinstance(n, bool) for n in counted):
+                total = sum(counted)
+                if total != len(scan.records):
+                    problems.append(f"{summary_path}: counts {total} bugs, {BUGS_FILE} "
+                                    f"holds {len(scan.records)} records")
+    return problems
+
+
+def dedup_problems(path: Path, records: list[dict[str, Any]], tolerance: float) -> list[str]:
+    """Records whose ``unique`` / ``duplicate_of`` differ from what the campaign's
+    duplicate filter (`pifuzz_dsl.engine.dedup`, run over the records in file order,
+    on identities computed from each record's oracle, seed and state) gives: the
+    report's unique-bug counts are made of these fields."""
+    dedup = DuplicateFilter(tolerance)
+    wrong: list[str] = []
+    for position, record in enumerate(records):
+        rid = record.get("id", f"record {position}")
+        seed = record.get("seed")
+        try:
+            _, earlier = dedup.check(str(rid), str(record.get("oracle")),
+                                     seed if isinstance(seed, int) else None,
+                                     record.get("state"))
+        except (TypeError, ValueError, RecursionError):
+            wrong.append(f"{rid}: its state cannot be deduplicated")
+            continue
+        unique, duplicate_of = record.get("unique"), record.get("duplicate_of")
+        if unique is not (earlier is None) or duplicate_of != earlier:
+            wrong.append(f"{rid}: unique {unique!r}, duplicate_of {duplicate_of!r}; the "
+                         f"records give unique {earlier is None}, duplicate_of {earlier!r}")
+    if not wrong:
+        return []
+    more = len(wrong) - 3
+    return [f"{path}: duplicate marks not what the duplicate filter gives "
+            f"({'; '.join(wrong[:3])}" + (f"; {more} more" if more > 0 else "") + ")"]

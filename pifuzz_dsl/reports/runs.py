@@ -18,7 +18,13 @@ from typing import Any
 import numpy as np
 
 from pifuzz_dsl.engine.oracles import ORACLE_NAMES
-from pifuzz_dsl.engine.store import BUGS_FILE, CAMPAIGN_FILE, StoreError, load_campaign
+from pifuzz_dsl.engine.store import (
+    BUGS_FILE,
+    CAMPAIGN_FILE,
+    StoreError,
+    check_campaign_record,
+    load_campaign,
+)
 
 
 class ReportError(Exception):
@@ -81,6 +87,7 @@ def read_run(path: str | Path) -> CampaignRun:
     _check_folder(root)
     try:
         loaded = load_campaign(root)
+        check_campaign_record(loaded["campaign"], root / CAMPAIGN_FILE)
     except StoreError as err:
         raise ReportError(str(err)) from None
     except (OSError, json.JSONDecodeError) as err:

@@ -41,6 +41,7 @@ def make_toy_campaign(out: Path, *, seed: int = 5, pool_size: int = 40) -> Path:
             "domain": "toy",
             "source": "toy",
             "adapter": "tests.fixtures.toy_domain:ToyAdapter",
+            "ir_hash": toy_compiled().ir_hash,  # as pifuzz fuzz records it
         },
         "policy": {"source": GreedyToyPolicy.source, "sha256": TOY_POLICY_SHA256},
         "master_seed": seed,
