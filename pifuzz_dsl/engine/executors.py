@@ -21,9 +21,12 @@ state and so come out the same.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import signal
+import threading
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -142,8 +145,6 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(factory: ContextFactory, oracles: list[str]) -> None:
-    import signal
-
     import torch
 
     # A Ctrl-C in a terminal reaches the whole process group. The campaign's process
@@ -154,6 +155,23 @@ def _worker_init(factory: ContextFactory, oracles: list[str]) -> None:
     torch.set_num_threads(1)
     context, adapter = factory.build()
     _WORKER.update(context=context, adapter=adapter, oracles=oracles)
+
+
+@contextlib.contextmanager
+def _spawning_ignores_sigint() -> Iterator[None]:
+    """While workers may be spawned (``submit`` starts them on demand), SIGINT is ignored,
+    so a spawned interpreter inherits the ignore from its very first instruction: the
+    initializer below runs only after the worker has imported torch and the adapter,
+    seconds on a loaded machine, and a Ctrl-C in that window printed a worker's
+    KeyboardInterrupt traceback. The campaign's own handler is back right after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _worker_judge(entry: PoolEntry) -> StateJudgement:
@@ -202,7 +220,8 @@ class ProcessExecutor:
         self._pool.shutdown(wait=False, cancel_futures=True)
         self._pool = self._new_pool()
         for index in sorted(self._entries):
-            self._futures[index] = self._pool.submit(_worker_judge, self._entries[index])
+            with _spawning_ignores_sigint():
+                self._futures[index] = self._pool.submit(_worker_judge, self._entries[index])
 
     def _result(self, index: int) -> StateJudgement:
         while True:
@@ -221,7 +240,8 @@ class ProcessExecutor:
         self._entries[entry.index] = entry
         while True:
             try:
-                self._futures[entry.index] = self._pool.submit(_worker_judge, entry)
+                with _spawning_ignores_sigint():
+                    self._futures[entry.index] = self._pool.submit(_worker_judge, entry)
                 return
             except BrokenProcessPool:
                 self._restart()
