@@ -95,10 +95,18 @@ def test_the_untouched_campaign_verifies(campaign: Path) -> None:
 COMMANDS = (("report",), ("replay", "--all"), ("replay", "--index", "0"))
 
 
+def _reads(command: tuple[str, ...], name: str) -> bool:
+    """Replay does not read errors.jsonl, and one record's replay not summary.json."""
+    if command[0] == "replay" and name == ERRORS_FILE:
+        return False
+    return not (command[-1] == "0" and name == SUMMARY_FILE)
+
+
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("name", FILES)
 @pytest.mark.parametrize("kind", ["fifo", "dev_zero", "dev_urandom", "directory"])
-@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: "-".join(c))
+@pytest.mark.parametrize(("command", "name"),
+                         [(c, n) for c in COMMANDS for n in FILES if _reads(c, n)],
+                         ids=lambda x: "-".join(x) if isinstance(x, tuple) else str(x))
 def test_a_campaign_file_that_is_not_a_regular_file_exits_2(
         campaign: Path, tmp_path: Path, name: str, kind: str, command: tuple[str, ...]) -> None:
     root = copy_of(campaign, tmp_path)
@@ -110,9 +118,6 @@ def test_a_campaign_file_that_is_not_a_regular_file_exits_2(
         target.mkdir()
     else:
         target.symlink_to("/dev/zero" if kind == "dev_zero" else "/dev/urandom")
-    replay_one = command[-1] == "0"
-    if (command[0] == "replay" and name == ERRORS_FILE) or (replay_one and name == SUMMARY_FILE):
-        pytest.skip("this command does not read that file (the toy seam opens the campaign)")
     result = run(command[0], root, *command[1:])
     assert result.exit_code == 2, result.output
     text = one_line(result.output)
