@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from pifuzz_dsl.cli.main import app
+from tests.fixtures.highway_campaigns import fuzz_weak_highway
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = ROOT / "specs" / "highway.relax"
@@ -36,13 +35,7 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("regress") / "hw"
-    done = subprocess.run(
-        [sys.executable, "-m", "pifuzz_dsl.cli.main", "fuzz", str(SPEC), "--policy",
-         str(WEAK_DQN), "--pool-size", "25", "--seed", "5", "--quiet", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    return out
+    return fuzz_weak_highway(out, seed=5)
 
 
 def regress(campaign: Path, tmp: Path, *args: str) -> tuple[Any, dict, ET.Element]:

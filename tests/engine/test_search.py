@@ -8,8 +8,6 @@ DQN, 25 pool states, seed 3: about 15 s), holding avoidable and unavoidable fail
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -21,6 +19,7 @@ from pifuzz_dsl.cli import search_commands
 from pifuzz_dsl.engine.adapter import BoundedSearch, SearchBudget
 from pifuzz_dsl.engine.search import SearchUnavailable, replay_succeeds, search_records
 from pifuzz_dsl.engine.store import load_campaign
+from tests.fixtures.highway_campaigns import fuzz_weak_highway
 from tests.fixtures.toy_domain import ToyAdapter
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,13 +47,7 @@ def run_search(*args: str | Path) -> tuple[int, str, str]:
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("search") / "highway"
-    done = subprocess.run(
-        [sys.executable, "-m", "pifuzz_dsl.cli.main", "fuzz", str(SPEC), "--policy",
-         str(WEAK_DQN), "--pool-size", "25", "--seed", "3", "--quiet", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    return out
+    return fuzz_weak_highway(out, seed=3)
 
 
 def flagged(bugs: list[dict], oracle: str) -> set[tuple[int, int]]:

@@ -14,8 +14,6 @@ from __future__ import annotations
 import copy
 import json
 import shutil
-import subprocess
-import sys
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -25,6 +23,7 @@ import pytest
 from typer.testing import CliRunner
 
 from pifuzz_dsl.reports.bug_replay import campaign_evidence, read_bug_records, replay_bug
+from tests.fixtures.highway_campaigns import fuzz_weak_highway
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = ROOT / "specs" / "highway.relax"
@@ -38,13 +37,7 @@ Record = dict[str, Any]
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("forged") / "hw"
-    done = subprocess.run(
-        [sys.executable, "-m", "pifuzz_dsl.cli.main", "fuzz", str(SPEC), "--policy",
-         str(WEAK_DQN), "--pool-size", "25", "--seed", "5", "--quiet", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    return out
+    return fuzz_weak_highway(out, seed=5)
 
 
 @pytest.fixture(scope="module")
