@@ -14,44 +14,85 @@ operators read and write:
 Records in a view may carry extra keys that start with ``_`` (an adapter's bookkeeping,
 e.g. the random-stream slot a car occupies). Operators keep those keys on records they
 do not create, and never create them.
+
+Two marks make a schema executable (``pifuzz_dsl.domain`` validates and diffs views
+against them, so adapters need not re-check by hand):
+
+* ``readonly`` on any field type: the variable is a *result* of the simulation (a body's
+  position after the replayed prefix), not a parameter of the scenario; a view that
+  changes it is rejected. A mark on a record, list or set covers everything inside it.
+* ``identity`` on a ``set``: the element field (or ``_`` bookkeeping key) that names an
+  element across views, so that a diff can say *which* car changed, not only that the
+  multiset of cars did.
+
+Both are left out of a serialised schema while they keep their defaults, so schemas and
+compiled IRs written before the marks existed load and hash exactly as they did.
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializationInfo,
+    SerializerFunctionWrapHandler,
+    model_serializer,
+    model_validator,
+)
 
 
 class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
-class IntType(_Frozen):
+_MARK_DEFAULTS: dict[str, object] = {"readonly": False, "identity": None}
+"""Marks and the values at which a serialised type omits them (see the module doc)."""
+
+
+class _Marked(_Frozen):
+    """A field type: it may be marked read-only."""
+
+    readonly: bool = False
+    """A result of the simulation, not a scenario parameter: a view may not change it."""
+
+    @model_serializer(mode="wrap")
+    def _omit_default_marks(
+        self, handler: SerializerFunctionWrapHandler, info: SerializationInfo
+    ) -> dict[str, object]:
+        data = handler(self)
+        marks = {k: data.pop(k) for k in _MARK_DEFAULTS if k in data}
+        data.update({k: v for k, v in marks.items() if v != _MARK_DEFAULTS[k]})
+        return data
+
+
+class IntType(_Marked):
     kind: Literal["int"] = "int"
     lo: int
     hi: int
 
 
-class FloatType(_Frozen):
+class FloatType(_Marked):
     kind: Literal["float"] = "float"
     lo: float
     hi: float
 
 
-class BoolType(_Frozen):
+class BoolType(_Marked):
     kind: Literal["bool"] = "bool"
 
 
 ScalarType = Annotated[IntType | FloatType | BoolType, Field(discriminator="kind")]
 
 
-class RecordType(_Frozen):
+class RecordType(_Marked):
     kind: Literal["record"] = "record"
     fields: dict[str, FieldType]
 
 
-class ListType(_Frozen):
+class ListType(_Marked):
     """A fixed-length sequence, e.g. LunarLander's 11 surface heights."""
 
     kind: Literal["list"] = "list"
@@ -59,12 +100,31 @@ class ListType(_Frozen):
     length: int
 
 
-class SetType(_Frozen):
+class SetType(_Marked):
     """An unordered collection of records with a maximum size, e.g. the cars on a road."""
 
     kind: Literal["set"] = "set"
     element: RecordType
     max_size: int
+    identity: str | None = None
+    """The element field that names an element across views (a slot or id key); a
+    ``_``-prefixed bookkeeping key the adapter adds is allowed. ``None``: elements are
+    told apart by their values only."""
+
+    @model_validator(mode="after")
+    def _identity_is_a_field(self) -> SetType:
+        key = self.identity
+        if key is None or key.startswith("_"):
+            return self
+        field = self.element.fields.get(key)
+        if field is None:
+            raise ValueError(
+                f"identity {key!r} is not a field of the set's elements (they have: "
+                f"{', '.join(self.element.fields) or 'none'}); a bookkeeping key starts with '_'"
+            )
+        if field.kind not in ("int", "bool"):
+            raise ValueError(f"identity {key!r} must be an int field, not {field.kind}")
+        return self
 
 
 FieldType = Annotated[

@@ -22,6 +22,7 @@ from typing import Any
 
 from pifuzz_dsl import trust
 from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
+from pifuzz_dsl.domain.wrapper import as_env_adapter_class
 from pifuzz_dsl.engine.adapter import EnvAdapter
 from pifuzz_dsl.engine.store import (
     BUGS_FILE,
@@ -184,8 +185,12 @@ def load_adapter(
             f"{type(err).__name__}: {err}"
         ) from None
     cls = getattr(module, resolved.attr, None)
+    try:  # a narrow adapter (pifuzz_dsl.domain) is wrapped; an EnvAdapter passes as it is
+        cls = as_env_adapter_class(cls)
+    except TypeError as err:
+        raise LoadError(f"{target!r}: {err}") from None
     if not (isinstance(cls, type) and issubclass(cls, EnvAdapter)):
-        raise LoadError(f"{target!r} is not an EnvAdapter class")
+        raise LoadError(f"{target!r} is not an EnvAdapter or NarrowAdapter class")
     try:
         return cls(**(kwargs or {})), resolved
     except TypeError as err:
