@@ -465,6 +465,45 @@ def resolve(target: str, role: Role, trust: Trust, recorded_sha256: str | None =
     return Resolved(target, "spec-local", _synthetic_name(role, local), attr, local, digest, data)
 
 
+def _path_spec(module: str) -> Any:
+    """The path finder's spec of ``module`` (None: not found), found folder by folder
+    without importing anything: no package's ``__init__`` runs."""
+    search: list[str] | None = None
+    spec = None
+    for part in module.split("."):
+        try:
+            spec = importlib.machinery.PathFinder.find_spec(part, search)
+        except (ImportError, ValueError):
+            return None
+        if spec is None:
+            return None
+        search = list(spec.submodule_search_locations or [])
+    return spec
+
+
+def module_source_file(module: str) -> str | None:
+    """The ``.py`` source file of ``module`` on the module search path, or None (not
+    found, a namespace package, or compiled code). Nothing is imported."""
+    spec = _path_spec(module)
+    origin = getattr(spec, "origin", None)
+    if not origin or not str(origin).endswith(".py") or not os.path.isfile(origin):
+        return None
+    return os.path.realpath(origin)
+
+
+def module_package_folders(module: str) -> list[str]:
+    """The folders of the package ``module`` on the module search path ([] when it is no
+    package or is not found). Nothing is imported."""
+    spec = _path_spec(module)
+    return list(getattr(spec, "submodule_search_locations", None) or [])
+
+
+def spec_local_module_file(module: str, trust: Trust) -> str | None:
+    """The file beside the spec that the module name ``module`` stands for under rule (c)
+    (``pkg/mod.py``), if it exists there."""
+    return _local_file_for(module, None, trust)
+
+
 def _module_file(module: str, role: Role, target: str, trust: Trust) -> str:
     """The source file of an allowed module, to hash before import, found on sys.path by
     the path finder alone (it reads folders; no package's ``__init__`` runs)."""

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES, lookup_schema
+from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES, check_policy, lookup_schema
 from pifuzz_dsl.compiler.checker import OpChecker, OpInfo
 from pifuzz_dsl.compiler.lints import lint_ops
 from pifuzz_dsl.compiler.monotone import Entry
@@ -180,14 +180,27 @@ class _Compiler:
         lookup = lookup_schema(adapter.target if adapter else None,
                                domain.name if domain else None, self.allowed)
         schema = lookup.schema
+        root_cause = None
         if lookup.error:
             bag.error("RLX208", lookup.error, adapter.pos if adapter else None,
                       help="adapters are imported only from allowed module prefixes "
                       "(--allow-adapter-module PREFIX)")
+            root_cause = bag.items[-1]
+        elif lookup.problem is not None:
+            bag.error(lookup.problem.code, lookup.problem.message,
+                      adapter.pos if adapter else None, help=lookup.problem.help)
+            root_cause = bag.items[-1]
         elif schema is None:
             bag.warning("RLX209", lookup.note or "no adapter schema found",
                         adapter.pos if adapter else (domain.pos if domain else start),
                         help="the spec is checked against its own `state` block only")
+        own_cause = None  # a policy that cannot be found is no follow-on of the adapter
+        if policy is not None:
+            policy_problem = check_policy(policy.path, self.allowed)
+            if policy_problem is not None:
+                bag.warning(policy_problem.code, policy_problem.message, policy.pos,
+                            help=policy_problem.help)
+                own_cause = bag.items[-1]
         if schema is not None and domain is not None and schema.domain != domain.name:
             bag.error("RLX210", f"domain `{domain.name}` differs from the adapter schema's "
                       f"domain `{schema.domain}`", domain.pos)
@@ -211,6 +224,8 @@ class _Compiler:
                           op.name_pos, help="nest expressions and loops less deeply")
         lint_ops(infos, harder_items, domain.pos if domain else None, bag)
         settings = check_settings(fuzz_blocks[:1], bag)
+        if root_cause is not None and schema is None:
+            _drop_follow_ons(bag, root_cause, own_cause)
         self.result.ops = infos
         if bag.has_errors:
             return
@@ -405,6 +420,27 @@ class _Compiler:
             out.setdefault(key, []).append(
                 Entry(h.direction, float(h.baseline.value) if h.baseline else None))
         return out
+
+
+FOLLOW_ON_KEPT = ("RLX1", "RLX6")
+"""Code prefixes that an adapter which cannot be loaded does not cause (syntax, limits,
+settings): kept beside its root cause; everything else it may have caused is dropped."""
+
+
+def _drop_follow_ons(bag: DiagnosticBag, root: Any, other: Any = None) -> None:
+    """The adapter could not be loaded and no schema stands in for it: every name, type,
+    bound and direction check ran against nothing, so their diagnostics (unknown
+    variables, unknown helpers, a missing `state` block, ...) only repeat the root cause.
+    Keep the root cause once, with a count of what was dropped."""
+    kept = [d for d in bag.items if d is root or d is other or (
+        d.code.startswith(FOLLOW_ON_KEPT) and "no adapter schema" not in d.message)]
+    dropped = len(bag.items) - len(kept)
+    if dropped:
+        note = (f"{dropped} follow-on diagnostic{'s' if dropped != 1 else ''} not shown; "
+                "they go away once the adapter loads")
+        fixed = replace(root, help=f"{root.help}; {note}" if root.help else note)
+        kept = [fixed if d is root else d for d in kept]
+    bag.items[:] = kept
 
 
 def _schema_version(variables: dict[str, FieldType], helpers: dict[str, Any]) -> str:

@@ -175,26 +175,51 @@ def load_adapter(
     """Import the adapter class through the trust rule and build it."""
     if not target:
         raise LoadError(f"{gate.named_by}: the spec binds no adapter (`adapter \"pkg.mod:Class\"`)")
+    # The compiler's explanations (binding): what was searched, what the module does
+    # define, the closest name; the same root cause lint reports as RLX215.
+    from pifuzz_dsl.compiler import binding
+
     try:
-        module, resolved = trust.import_code(target, "adapter", gate)
+        resolved = trust.resolve(target, "adapter", gate)
+    except trust.TrustError as err:
+        missing = binding.missing_code(target, "adapter", gate)
+        if missing is not None:
+            raise LoadError(f"{gate.named_by}: {missing.message}"
+                            + (f"; {missing.help}" if missing.help else "")) from None
+        raise LoadError(str(err)) from None
+    try:
+        module = trust.import_resolved(resolved)
     except trust.TrustError as err:
         raise LoadError(str(err)) from None
     except Exception as err:  # whatever the adapter's module raises while importing
-        raise LoadError(
-            f"cannot import adapter module {target.rsplit(':', 1)[0]!r}: "
-            f"{type(err).__name__}: {err}"
-        ) from None
+        failure = binding.import_failure(target, "adapter", resolved, err, gate)
+        raise LoadError(f"{gate.named_by}: {failure.message}"
+                        + (f"; {failure.help}" if failure.help else "")) from None
     cls = getattr(module, resolved.attr, None)
-    try:  # a narrow adapter (pifuzz_dsl.domain) is wrapped; an EnvAdapter passes as it is
-        cls = as_env_adapter_class(cls)
-    except TypeError as err:
-        raise LoadError(f"{target!r}: {err}") from None
-    if not (isinstance(cls, type) and issubclass(cls, EnvAdapter)):
-        raise LoadError(f"{target!r} is not an EnvAdapter or NarrowAdapter class")
+    if adapter_class_problem(cls) is not None:
+        problem = binding.class_problem(target, module, resolved.attr, cls)
+        assert problem is not None
+        raise LoadError(f"{gate.named_by}: {problem.message}"
+                        + (f"; {problem.help}" if problem.help else ""))
+    # a narrow adapter (pifuzz_dsl.domain) is wrapped; an EnvAdapter passes as it is
+    cls = as_env_adapter_class(cls)
     try:
         return cls(**(kwargs or {})), resolved
     except TypeError as err:
         raise LoadError(f"adapter {target!r} rejects its keyword arguments: {err}") from None
+
+
+def adapter_class_problem(obj: Any) -> str | None:
+    """Why the loader cannot build an adapter from ``obj`` (None: it can): an `EnvAdapter`
+    subclass is built as it is, a `NarrowAdapter` subclass wrapped. The one test that
+    `load_adapter` and the compiler's check of a spec's binding (`binding`) share."""
+    try:
+        cls = as_env_adapter_class(obj)
+    except TypeError as err:
+        return str(err)
+    if isinstance(cls, type) and issubclass(cls, EnvAdapter):
+        return None
+    return "an adapter is a class deriving from EnvAdapter or NarrowAdapter"
 
 
 def instantiate_adapter(

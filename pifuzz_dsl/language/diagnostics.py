@@ -49,6 +49,10 @@ CODES: dict[str, str] = {
     "RLX212": "not an assignable target",
     "RLX213": "`remove` that can succeed at most once runs more than once",
     "RLX214": "helper argument can lie outside the helper's declared domain",
+    "RLX215": "adapter cannot be loaded (no such file, module or class, not an adapter "
+    "class, or its module fails to import); follow-on diagnostics are dropped",
+    "RLX216": "policy the spec names cannot be found (model file, code file or module, "
+    "or the name in it)",
     "RLX301": "spec bounds exceed the adapter's bounds",
     "RLX302": "effect can leave the variable's declared domain (no guard or clamp)",
     "RLX303": "empty or malformed range",
