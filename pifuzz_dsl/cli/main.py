@@ -11,6 +11,7 @@ from __future__ import annotations
 import typer
 
 from pifuzz_dsl.cli import (
+    adapter_commands,
     bench_commands,
     crosscheck_commands,
     engine_commands,
@@ -44,6 +45,7 @@ search_commands.register(app)
 bench_commands.register(app)
 crosscheck_commands.register(app)
 regress_commands.register(app)
+adapter_commands.register(app)
 
 
 def run() -> None:
