@@ -484,10 +484,11 @@ def fuzz(
                     now = time.monotonic()
                     if not quiet and now - last[0] > 10:
                         last[0] = now
-                        bugs = sum(t.bugs for t in p.oracles.values())
+                        # unique bugs: a duplicate (the same bug again) is no news
+                        bugs = sum(t.unique_bugs for t in p.oracles.values())
                         console.print(
                             f"pool {p.pool_size}  trials {p.trials}  {p.elapsed_s:.0f} s  "
-                            f"{p.rollouts_per_s:,.0f} rollouts/s  bugs {bugs}",
+                            f"{p.rollouts_per_s:,.0f} rollouts/s  unique bugs {bugs}",
                             highlight=False,
                         )
 
