@@ -36,6 +36,7 @@ REPORT_FILE = "crosscheck.md"
 
 def _read_pool(campaign: Path) -> list[dict[str, Any]]:
     """The pool records of a Highway campaign folder; a user-facing error otherwise."""
+    from pifuzz_dsl.engine.records import read_campaign_meta
     from pifuzz_dsl.engine.store import CAMPAIGN_FILE, POOL_FILE, StoreError, read_jsonl
 
     if not campaign.is_dir():
@@ -45,11 +46,11 @@ def _read_pool(campaign: Path) -> list[dict[str, Any]]:
         raise _fail(f"--pool {campaign}: not a campaign folder (no {CAMPAIGN_FILE} and "
                     f"{POOL_FILE}; run pifuzz fuzz --out DIR first)")
     try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        meta = read_campaign_meta(campaign)
         records = read_jsonl(campaign / POOL_FILE)
-    except (OSError, json.JSONDecodeError, StoreError) as err:
+    except StoreError as err:
         raise _fail(f"--pool {campaign}: unreadable ({err})") from None
-    domain = (meta.get("spec") or {}).get("domain") if isinstance(meta, dict) else None
+    domain = meta.spec.domain
     if domain != "highway":
         raise _fail(f"--pool {campaign}: a {domain or 'unknown'} campaign; the cross-check "
                     "needs a campaign of the own Highway (domain highway)")

@@ -39,8 +39,14 @@ from pifuzz_dsl.engine.oracles import (
     OracleContext,
     OracleSettings,
 )
+from pifuzz_dsl.engine.records import (
+    RECORD_VERSION,
+    parse_bug_record,
+    parse_error_record,
+    parse_pool_record,
+)
 from pifuzz_dsl.engine.rollout import Rollouts
-from pifuzz_dsl.engine.store import CampaignStore
+from pifuzz_dsl.engine.store import BUGS_FILE, ERRORS_FILE, POOL_FILE, CampaignStore
 from pifuzz_dsl.policies.base import PolicyCallError
 
 
@@ -275,19 +281,23 @@ class Campaign:
             kind, text = describe(err)
             self.fuzzer.stats.trials = number + 1
             self.env_errors["fuzzer"] += 1
-            if self.store is not None:
-                self.store.add_error(
-                    {
-                        "pool_index": None,
-                        "trial": number,
-                        "oracle": None,
-                        "phase": "fuzzer",
-                        "kind": kind,
-                        "error": text,
-                        "elapsed_s": round(self.elapsed(), 3),
-                    }
-                )
+            self._write_error(
+                {
+                    "pool_index": None,
+                    "trial": number,
+                    "oracle": None,
+                    "phase": "fuzzer",
+                    "kind": kind,
+                    "error": text,
+                    "elapsed_s": round(self.elapsed(), 3),
+                }
+            )
             return None
+
+    def _write_error(self, record: dict[str, Any]) -> None:
+        if self.store is not None:
+            parse_error_record(record, self.store.root / ERRORS_FILE)  # the readers' model
+            self.store.add_error(record)
 
     # -- the loop ------------------------------------------------------------------------
     def run(self, on_progress: Callable[[Progress], None] | None = None) -> dict[str, Any]:
@@ -329,16 +339,15 @@ class Campaign:
             self._record_bug(finding, entry)
         for error in judgement.errors:
             self.env_errors[error["oracle"]] += 1
-            if self.store is not None:
-                self.store.add_error(
-                    {
-                        "pool_index": entry.index,
-                        "trial": entry.trial,
-                        "phase": "oracle",
-                        **error,
-                        "elapsed_s": round(self.elapsed(), 3),
-                    }
-                )
+            self._write_error(
+                {
+                    "pool_index": entry.index,
+                    "trial": entry.trial,
+                    "phase": "oracle",
+                    **error,
+                    "elapsed_s": round(self.elapsed(), 3),
+                }
+            )
         self.rejections.update(judgement.rejections)
         self.worker_rollouts += judgement.rollouts
         self.worker_steps += judgement.steps
@@ -353,6 +362,7 @@ class Campaign:
                 "bugs": len(judgement.findings),
             }
             record["oracle_seconds"] = {k: round(v, 6) for k, v in judgement.seconds.items()}
+            parse_pool_record(record, self.store.root / POOL_FILE)  # the readers' model
             self.store.add_pool_state(record)
 
     def pool_record(self, entry: PoolEntry, verdicts: dict[str, bool]) -> dict[str, Any]:
@@ -411,6 +421,7 @@ class Campaign:
             "elapsed_s": round(self.elapsed(), 3),
         }
         if self.store is not None:
+            parse_bug_record(record, self.store.root / BUGS_FILE)  # the readers' model
             self.store.add_bug(record)
 
     # -- reporting ---------------------------------------------------------------------
@@ -431,6 +442,7 @@ class Campaign:
         progress = self.progress()
         stats = self.fuzzer.stats
         return {
+            "record_version": RECORD_VERSION,
             "pool_size": progress.pool_size,
             "elapsed_s": round(progress.elapsed_s, 3),
             "stopped_by": self.stopped_by,
@@ -490,6 +502,7 @@ def campaign_metadata(
     import torch
 
     return {
+        "record_version": RECORD_VERSION,
         "pifuzz_version": __version__,
         "versions": {
             "python": platform.python_version(),

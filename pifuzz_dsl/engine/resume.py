@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from pifuzz_dsl.engine import records
 from pifuzz_dsl.engine.loading import LoadedSpec, LoadError, load_spec_or_ir
 from pifuzz_dsl.engine.seeds import derive_seed
 from pifuzz_dsl.engine.store import (
@@ -27,7 +28,6 @@ from pifuzz_dsl.engine.store import (
     POOL_FILE,
     CampaignLock,
     StoreError,
-    read_campaign_record,
     scan_jsonl,
     write_json_atomic,
 )
@@ -41,19 +41,21 @@ class ResumePlan:
 
 
 def read_campaign_meta(root: Path) -> dict[str, Any]:
+    """``campaign.json`` of the campaign to resume, as read (``records.read_campaign_meta``
+    checks every field; spec, policy, master seed and oracles are required there)."""
     path = root / CAMPAIGN_FILE
     if not root.is_dir():
         raise LoadError(f"{root}: no such campaign folder; nothing to resume")
     if not path.exists():
         raise LoadError(f"{root} holds no campaign (no {CAMPAIGN_FILE}); nothing to resume")
     try:
-        meta = read_campaign_record(root)  # a regular file, its fields checked
+        meta = records.read_campaign_meta(root)  # a regular file, its fields checked
     except StoreError as err:
         raise LoadError(str(err)) from None
-    needed = ("spec", "policy", "master_seed", "oracles", "options")
-    if not isinstance(meta, dict) or any(k not in meta for k in needed):
-        raise LoadError(f"{path}: not a pifuzz campaign record (missing fields); cannot resume")
-    return meta
+    if "options" not in meta.model_fields_set:
+        raise LoadError(f"{path}: options: Field required (got none); not a campaign record "
+                        "pifuzz fuzz wrote, cannot resume")
+    return meta.as_dict()
 
 
 def plan_resume(
@@ -141,13 +143,11 @@ def check_records(root: Path, meta: dict[str, Any], compiled: Any) -> None:
             if recorded[key] != settings[key]:
                 raise _disagree(root, f"settings.{key}", recorded[key],
                                 f"the campaign's IR copy ({IR_FILE}: {settings[key]!r})")
-    master = meta.get("master_seed")
-    if isinstance(master, bool) or not isinstance(master, int) or master < 0:
-        raise LoadError(f"{root / CAMPAIGN_FILE}: master_seed {master!r} is not a "
-                        "non-negative integer")
-    oracles = meta.get("oracles")
-    if not isinstance(oracles, list) or not all(isinstance(o, str) for o in oracles):
-        raise LoadError(f"{root / CAMPAIGN_FILE}: oracles is not a list of names")
+    try:
+        typed = records.parse_campaign_meta(meta, root / CAMPAIGN_FILE)
+    except StoreError as err:
+        raise LoadError(str(err)) from None
+    master, oracles = typed.master_seed, typed.oracles
     pool = scan_jsonl(root / POOL_FILE).records
     vectors: list[np.ndarray] = []
     walk_length = settings.get("walk_length")
@@ -178,8 +178,7 @@ def check_records(root: Path, meta: dict[str, Any], compiled: Any) -> None:
         except (TypeError, ValueError):
             raise LoadError(f"{root / POOL_FILE}: pool state {index} has no vector") from None
     _check_diversity(root, vectors, settings.get("div_thresh"))
-    options = meta.get("options") if isinstance(meta.get("options"), dict) else {}
-    alpha = options.get("alpha")
+    alpha = typed.options.alpha
     alpha = settings.get("alpha", 0.05) if alpha is None else alpha
     for bug in scan_jsonl(root / BUGS_FILE).records:
         _check_bug(root, bug, oracles, settings, alpha)

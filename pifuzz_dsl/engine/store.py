@@ -37,9 +37,7 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, TextIO
-
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from typing import Any, TextIO
 
 from pifuzz_dsl.inputs import InputFileError, describe_size, open_input_file, read_input_file
 
@@ -64,7 +62,15 @@ class StoreError(Exception):
 
 class CampaignFileError(StoreError):
     """A campaign file is not a regular file, is too large, or holds a malformed value;
-    the message is one line naming the file (and the line and field)."""
+    the message is one line naming the file (and the line and field), which are also
+    kept as attributes. The one error type of a bad record (``records.RecordError``)."""
+
+    def __init__(self, message: str, *, path: Path | None = None, line: int | None = None,
+                 field: str | None = None) -> None:
+        super().__init__(message)
+        self.path = path
+        self.line = line
+        self.field = field
 
 
 # -- reading campaign files: the one way every command opens them -------------------------
@@ -80,7 +86,7 @@ def read_json_file(path: Path, what: str = "campaign file",
     try:
         return json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, ValueError, RecursionError) as err:
-        raise CampaignFileError(f"{path}: unreadable {what} ({err})") from None
+        raise CampaignFileError(f"{path}: unreadable {what} ({err})", path=path) from None
 
 
 def iter_lines(path: Path, max_line: int | None = None) -> Iterator[tuple[int, str, bool]]:
@@ -109,7 +115,7 @@ def iter_lines(path: Path, max_line: int | None = None) -> Iterator[tuple[int, s
             if not ended and len(raw) > max_line:
                 raise CampaignFileError(
                     f"{path}:{number}: line longer than {describe_size(max_line)}; not a "
-                    "campaign record")
+                    "campaign record", path=path, line=number)
             text = raw.decode("utf-8", errors="replace")
             yield number, text[:-1] if ended else text, ended
 
@@ -153,7 +159,8 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
             pending = f"{path}:{number}: {why.removeprefix('is ')}"
             continue
         if not isinstance(record, dict):
-            raise CampaignFileError(f"{path}:{number}: not a JSON object (a record must be one)")
+            raise CampaignFileError(f"{path}:{number}: not a JSON object (a record must be one)",
+                                    path=path, line=number)
         records.append(record)
     return records
 
@@ -312,6 +319,8 @@ class CampaignStore:
 
     @classmethod
     def create(cls, root: Path, campaign: dict[str, Any], ir: dict[str, Any]) -> CampaignStore:
+        """A new campaign folder holding ``campaign`` (``campaign.json``, checked against
+        ``records.CampaignMeta`` before anything is written) and the IR copy."""
         root = Path(root)
         if root.exists() and not root.is_dir():
             raise StoreError(f"{root} exists and is not a folder; choose a new or empty folder")
@@ -330,6 +339,9 @@ class CampaignStore:
                 )
             if _holds_anything(root):  # filled between the check above and the lock
                 raise StoreError(f"{root} is not empty; choose an empty or new --out folder")
+            from pifuzz_dsl.engine.records import parse_campaign_meta
+
+            parse_campaign_meta(campaign, root / CAMPAIGN_FILE)  # what readers will check
             store = cls(root, lock)
             write_json_atomic(root / IR_FILE, ir)
             write_json_atomic(root / CAMPAIGN_FILE, campaign)
@@ -386,6 +398,9 @@ class CampaignStore:
         self.errors.append(record)
 
     def write_summary(self, summary: dict[str, Any]) -> None:
+        from pifuzz_dsl.engine.records import parse_summary
+
+        parse_summary(summary, self.root / SUMMARY_FILE)  # what readers will check
         write_json_atomic(self.root / SUMMARY_FILE, summary)
 
     def close(self) -> None:
@@ -556,81 +571,22 @@ def _line_of(path: Path, position: int) -> int:
     return position + 1
 
 
-# -- campaign.json's shape (a boundary: the folder is a file anyone can edit) ---------------
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="allow", strict=True)
-
-
-_Alpha = Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]
-_NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-_Positive = Annotated[int, Field(gt=0)]
-
-
-class CampaignOptions(_Strict):
-    alpha: _Alpha | None = None
-    dedup_tolerance: _NonNegative | None = None
-    pool_size: _Positive | None = None
-    time_limit: _NonNegative | None = None
-    total_time_limit: _NonNegative | None = None
-    max_trials: Annotated[int, Field(ge=0)] | None = None
-    chunk: _Positive | None = None
-    batched: bool = True
-    allowed_adapter_modules: list[str] = []
-    allowed_policy_modules: list[str] = []
-
-
-class CampaignPolicy(_Strict):
-    source: str
-    sha256: str | None = None
-    resolved: str | None = None
-
-
-class CampaignSpec(_Strict):
-    ir_hash: str | None = None
-    source: str | None = None
-    sha256: str | None = None
-    adapter: str | None = None
-    domain: str | None = None
-    adapter_kwargs: dict[str, Any] | None = None
-
-
-class CampaignRecord(_Strict):
-    master_seed: Annotated[int, Field(ge=0)]
-    oracles: list[str]
-    options: CampaignOptions = CampaignOptions()
-    policy: CampaignPolicy
-    spec: CampaignSpec
-    settings: dict[str, Any] | None = None
-    trust: dict[str, Any] | None = None
-    versions: dict[str, Any] | None = None
-
-
-def field_error(err: ValidationError) -> str:
-    """The first error of ``err``: ``options.alpha: Input should be less than 1 (got 5.0)``."""
-    first = err.errors()[0]
-    where = ".".join(str(part) for part in first["loc"]) or "(the record)"
-    got = repr(first.get("input"))
-    got = got if len(got) <= 60 else got[:57] + "..."
-    return f"{where}: {first['msg']} (got {got})"
-
-
+# -- campaign.json: parsed by records.py (the one loader); kept here for older callers ------
 def check_campaign_record(meta: Any, path: Path) -> dict[str, Any]:
     """``meta`` (campaign.json's value) if it has the shape and ranges of a campaign
-    record, else a ``CampaignFileError`` naming the file and the field."""
-    if not isinstance(meta, dict):
-        raise CampaignFileError(f"{path}: not a campaign record (not a JSON object)")
-    try:
-        CampaignRecord.model_validate(meta)
-    except ValidationError as err:
-        raise CampaignFileError(f"{path}: {field_error(err)}") from None
-    return meta
+    record (``records.CampaignMeta``), else a ``CampaignFileError`` naming the file and
+    the field."""
+    from pifuzz_dsl.engine.records import parse_campaign_meta
+
+    parse_campaign_meta(meta, path)
+    return dict(meta)
 
 
 def read_campaign_record(root: Path) -> dict[str, Any]:
-    """``root``'s ``campaign.json``, read as a regular file under a size limit and
-    checked (``check_campaign_record``)."""
-    path = Path(root) / CAMPAIGN_FILE
-    return check_campaign_record(read_json_file(path), path)
+    """``root``'s ``campaign.json`` as read, checked (``records.read_campaign_meta``)."""
+    from pifuzz_dsl.engine.records import read_campaign_meta
+
+    return read_campaign_meta(root).as_dict()
 
 
 def finite_number(value: Any) -> bool:
@@ -639,22 +595,16 @@ def finite_number(value: Any) -> bool:
 
 
 def load_campaign(root: Path) -> dict[str, Any]:
-    """Read a campaign folder: settings, pool, bugs, summary (every file through the
-    regular-file, size-limited readers above)."""
-    root = Path(root)
-    path = root / CAMPAIGN_FILE
-    if not os.path.lexists(path):
-        raise StoreError(f"{root} holds no campaign (no {CAMPAIGN_FILE})")
-    campaign = read_json_file(path)  # its fields: check_campaign_record (report, replay)
-    summary_path = root / SUMMARY_FILE
-    summary = (read_json_file(summary_path, "summary file")
-               if os.path.lexists(summary_path) else None)
-    if summary is not None and not isinstance(summary, dict):
-        raise CampaignFileError(f"{summary_path}: not a JSON object")
+    """A campaign folder as plain dicts: ``campaign`` (checked), ``pool``, ``bugs``,
+    ``errors`` and ``summary`` (checked; None before a session ended), read by
+    ``records.load_folder``, the one loader."""
+    from pifuzz_dsl.engine.records import load_folder
+
+    folder = load_folder(Path(root))
     return {
-        "campaign": campaign,
-        "pool": read_jsonl(root / POOL_FILE),
-        "bugs": read_jsonl(root / BUGS_FILE),
-        "errors": read_jsonl(root / ERRORS_FILE),
-        "summary": summary,
+        "campaign": folder.meta.as_dict(),
+        "pool": folder.pool,
+        "bugs": folder.bugs,
+        "errors": folder.errors,
+        "summary": folder.summary.as_dict() if folder.summary is not None else None,
     }

@@ -10,7 +10,6 @@ campaign writes that record after the state's bugs), and oracle timing is unknow
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,13 +17,8 @@ from typing import Any
 import numpy as np
 
 from pifuzz_dsl.engine.oracles import ORACLE_NAMES
-from pifuzz_dsl.engine.store import (
-    BUGS_FILE,
-    CAMPAIGN_FILE,
-    StoreError,
-    check_campaign_record,
-    load_campaign,
-)
+from pifuzz_dsl.engine.records import load_folder
+from pifuzz_dsl.engine.store import BUGS_FILE, CAMPAIGN_FILE, StoreError
 
 
 class ReportError(Exception):
@@ -86,22 +80,24 @@ def read_run(path: str | Path) -> CampaignRun:
     root = Path(path)
     _check_folder(root)
     try:
-        loaded = load_campaign(root)
-        check_campaign_record(loaded["campaign"], root / CAMPAIGN_FILE)
+        folder = load_folder(root)
     except StoreError as err:
         raise ReportError(str(err)) from None
-    except (OSError, json.JSONDecodeError) as err:
+    except OSError as err:
         raise ReportError(f"{root}: unreadable campaign ({err})") from None
-    meta = loaded["campaign"] if isinstance(loaded["campaign"], dict) else {}
-    pool, bugs, summary = loaded["pool"], loaded["bugs"], loaded["summary"]
+    meta = folder.meta.as_dict()
+    pool, bugs = folder.pool, folder.bugs
+    summary = folder.summary.as_dict() if folder.summary is not None else None
     for number, bug in enumerate(bugs, start=1):
-        if not isinstance(bug, dict) or "oracle" not in bug or "pool_index" not in bug:
+        if not isinstance(bug.get("oracle"), str) or not _is_index(bug.get("pool_index")):
             raise ReportError(f"{root / BUGS_FILE}:{number}: not a bug record")
-    if summary is not None and not isinstance(summary.get("oracles"), dict):
-        raise ReportError(f"{root}/summary.json: no 'oracles' table")
     if summary is not None:
         return _from_summary(root, meta, pool, bugs, summary)
     return _from_records(root, meta, pool, bugs)
+
+
+def _is_index(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
 
 
 def _from_summary(

@@ -21,7 +21,7 @@ def run_toy_campaign(
     opts = CampaignOptions(
         oracles=resolve_oracles(None, adapter), master_seed=seed, pool_size=pool_size, **options
     )
-    store = CampaignStore.create(out, {"toy": True}, {"toy": True}) if out else None
+    store = CampaignStore.create(out, toy_meta(opts), {"toy": True}) if out else None
     executor = None
     if workers:
         executor = ProcessExecutor(ToyContextFactory(opts), opts.oracles, workers)
@@ -34,6 +34,12 @@ def run_toy_campaign(
     if store:
         store.close()
     return campaign, summary
+
+
+def toy_meta(opts: CampaignOptions) -> dict:
+    """The least campaign.json a campaign folder must hold (records.CampaignMeta)."""
+    return {"master_seed": opts.master_seed, "oracles": list(opts.oracles),
+            "policy": {"source": "toy"}, "spec": {"domain": "toy"}}
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from pifuzz_dsl.engine.executors import ProcessExecutor
 from pifuzz_dsl.engine.faults import EnvTimeout, deadline
 from pifuzz_dsl.engine.rollout import single_rollout
 from pifuzz_dsl.engine.store import CampaignStore, load_campaign
-from tests.engine.conftest import run_toy_campaign
+from tests.engine.conftest import run_toy_campaign, toy_meta
 from tests.fixtures.faulty_env import FaultyToyAdapter, FaultyToyContextFactory
 from tests.fixtures.toy_domain import GreedyToyPolicy, ToyAdapter, toy_compiled
 
@@ -28,7 +28,7 @@ def faulty_campaign(out: Path, pool_size: int = 30) -> tuple[Campaign, dict]:
         oracles=resolve_oracles(None, adapter), master_seed=5, pool_size=pool_size,
         step_timeout=0.01,  # × 20 steps: a hung rollout is cut off after 0.2 s
     )
-    store = CampaignStore.create(out, {"toy": True}, {"toy": True})
+    store = CampaignStore.create(out, toy_meta(opts), {"toy": True})
     campaign = Campaign(toy_compiled(), adapter, GreedyToyPolicy(), opts, store)
     try:
         summary = campaign.run()
@@ -99,7 +99,7 @@ def test_a_dead_worker_is_replaced_and_its_work_requeued(tmp_path: Path) -> None
     opts = CampaignOptions(oracles=resolve_oracles(None, adapter), master_seed=5, pool_size=12)
     factory = FaultyToyContextFactory(opts, {"die_marker": str(marker)})
     executor = ProcessExecutor(factory, opts.oracles, 1)
-    store = CampaignStore.create(tmp_path / "died", {"toy": True}, {"toy": True})
+    store = CampaignStore.create(tmp_path / "died", toy_meta(opts), {"toy": True})
     campaign = Campaign(toy_compiled(), adapter, GreedyToyPolicy(), opts, store, executor=executor)
     try:
         campaign.run()

@@ -42,7 +42,9 @@ def run(out: Path, oracles: list[str], **options: Any) -> list[dict[str, Any]]:
     adapter = instantiate_adapter(compiled.adapter, compiled.adapter_kwargs)
     policy = load_policy(str(WEAK_DQN), adapter.observation_space, adapter.action_space)
     opts = CampaignOptions(oracles=oracles, master_seed=SEED, pool_size=POOL, **options)
-    store = CampaignStore.create(out, {"test": True}, compiled.ir)
+    meta = {"master_seed": SEED, "oracles": oracles, "policy": {"source": str(WEAK_DQN)},
+            "spec": {"domain": compiled.domain}}
+    store = CampaignStore.create(out, meta, compiled.ir)
     Campaign(compiled, adapter, policy, opts, store).run()
     store.close()
     return [{k: v for k, v in b.items() if k != "elapsed_s"}
