@@ -1,10 +1,13 @@
-"""Train the shipped Highway policy: SB3 DQN on ``pifuzz/Highway-v0``, then evaluate it.
+"""Train the shipped Highway policy: SB3 DQN on ``pifuzz/Highway-v1``, then evaluate it.
 
 Usage (from the repository root; single-threaded so it shares the machine):
 
     nice -n 10 .venv/bin/python policies/train_highway.py --timesteps 300000 \
-        --out policies/highway_dqn.zip > /tmp/train_highway.log 2>&1
+        --checkpoint-every 50000 --out policies/highway_dqn.zip > /tmp/train_highway.log 2>&1
     .venv/bin/python policies/train_highway.py --eval-only --out policies/highway_dqn.zip
+
+``--env pifuzz/Highway-v0`` trains and evaluates on the old, nearly deterministic traffic
+(``policies/highway_dqn_v0.zip`` was trained so, 200k steps, seed 0).
 
 Evaluation runs the greedy policy on ``--episodes`` fresh episodes (reset seeds
 ``EVAL_SEED_BASE + i``, disjoint from training) and reports the mean discounted return
@@ -23,19 +26,20 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-import envs.highway  # noqa: F401  (registers pifuzz/Highway-v0)
+import envs.highway  # noqa: F401  (registers pifuzz/Highway-v0 and -v1)
 from envs.highway.dynamics import GAMMA
 
 EVAL_SEED_BASE = 1_000_000
 CHECKPOINTS = Path("policies/_checkpoints")
+DEFAULT_ENV = "pifuzz/Highway-v1"
 
 
-def evaluate(model_path: Path, episodes: int) -> dict[str, float]:
+def evaluate(model_path: Path, episodes: int, env_id: str = DEFAULT_ENV) -> dict[str, float]:
     """Greedy evaluation over ``episodes`` seeded episodes."""
     from stable_baselines3 import DQN
 
     model = DQN.load(str(model_path), device="cpu")
-    env = gym.make("pifuzz/Highway-v0")
+    env = gym.make(env_id)
     returns, outcomes, lengths = [], [], []
     for i in range(episodes):
         obs, _ = env.reset(seed=EVAL_SEED_BASE + i)
@@ -63,11 +67,13 @@ def evaluate(model_path: Path, episodes: int) -> dict[str, float]:
     }
 
 
-def train(timesteps: int, seed: int, out: Path, checkpoint_every: int = 0) -> float:
+def train(
+    timesteps: int, seed: int, out: Path, checkpoint_every: int = 0, env_id: str = DEFAULT_ENV
+) -> float:
     """Train and save; returns wall-clock training seconds."""
     from stable_baselines3 import DQN
 
-    env = gym.make("pifuzz/Highway-v0")
+    env = gym.make(env_id)
     model = DQN(
         "MlpPolicy",
         env,
@@ -109,6 +115,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--out", type=Path, default=Path("policies/highway_dqn.zip"))
     parser.add_argument("--eval-only", action="store_true")
+    parser.add_argument("--env", default=DEFAULT_ENV, help="gymnasium id (default %(default)s)")
     parser.add_argument(
         "--checkpoint-every", type=int, default=0,
         help="also save policies/_checkpoints/highway_dqn_<steps>_steps.zip every N steps",
@@ -118,11 +125,11 @@ def main() -> None:
     result: dict[str, float] = {}
     if not args.eval_only:
         result["training_seconds"] = train(
-            args.timesteps, args.seed, args.out, args.checkpoint_every
+            args.timesteps, args.seed, args.out, args.checkpoint_every, args.env
         )
         result["timesteps"] = args.timesteps
         print(json.dumps(result), flush=True)
-    result.update(evaluate(args.out, args.episodes))
+    result.update(evaluate(args.out, args.episodes, args.env))
     print(json.dumps(result, indent=2), flush=True)
 
 

@@ -20,6 +20,38 @@ other car's behaviour unchanged. An entry is suppressed while the agent is withi
 ``entry_guard(speed)`` cells of the road's start, so an entering car never appears where no
 action could avoid it; the guard depends on the agent and the entering car only.
 
+Two traffic laws (``traffic``), a parameter of every step function:
+
+* ``"entry"`` — ``pifuzz/Highway-v0``, as above: re-entry only at cell 0, behind the
+  guard. Nearly deterministic: a car that left is far behind the agent when it returns.
+* ``"stochastic"`` — ``pifuzz/Highway-v1``, the paper's "other cars may enter or leave the
+  highway stochastically while the agent is moving" as its published implementation does
+  it: a car that leaves is replaced at once by a car at a uniformly random cell of its
+  lane, anywhere on the road, also ahead of the agent. Here every waiting car draws one
+  cell per step, ``floor(100 · u)`` with ``u = entry_uniform(seed, t, slot)`` (the same
+  keyed hash, so a state and a seed still fix the run and a car's re-entries depend on its
+  own slot's draws and the agent's position only), and enters there unless the cell lies
+  in the agent's *exclusion zone*; then it waits and draws again next step.
+
+  The exclusion zone is why no re-entry makes a crash unavoidable by itself. A car never
+  appears
+
+  - ahead of the agent (either lane) closer than ``2 · (speed + 1)`` cells, the gap the
+    spec's ``add_car_ahead`` calls brakeable (``pifuzz lint --dynamic`` checks that claim)
+    — a car closer than that, dropped into the agent's path after its move, would be a
+    crash no relaxation of the state could remove, as the car is not in the state yet;
+  - on the agent's cell;
+  - behind the agent where it could catch an agent that speeds up every step before that
+    agent reaches cell 100 (exact, per agent cell, speed and car speed: ``entry_table``);
+    slow cars (2 cells a step, the agent makes at least 3) may enter anywhere behind.
+
+  The published implementation places the new car on a *free* cell. Here the cell is drawn
+  without looking at the other cars, so a car may land on the cell of a car of its lane
+  (same lane, same speed: the two move as one until they leave; the observation, which
+  marks occupied cells, is unchanged). Looking at the other cars would make one car's
+  entry depend on where another is: removing a car could then move another car's entry
+  to a cell the harder state never had, and "fewer cars is easier" would fail.
+
 Slots: a state has ``MAX_CARS`` slots, each ``EMPTY`` (no car; never re-enters), ``ON``
 (on the road) or ``WAITING`` (left the road; may re-enter). Removing a car marks its slot
 ``EMPTY``.
@@ -60,6 +92,21 @@ DEFAULT_MAX_STEPS = 50
 """Horizon of a run. The agent moves ≥ 3 cells per step, so it reaches cell 100 within 34
 steps from anywhere: with the default horizon truncation cannot happen, but it is a distinct
 outcome for shorter horizons."""
+
+TRAFFIC_ENTRY = "entry"
+"""``pifuzz/Highway-v0``: a waiting car re-enters at cell 0 with probability P_ENTER."""
+TRAFFIC_STOCHASTIC = "stochastic"
+"""``pifuzz/Highway-v1``: a waiting car re-enters at a random cell of its lane."""
+TRAFFIC_MODES: tuple[str, ...] = (TRAFFIC_ENTRY, TRAFFIC_STOCHASTIC)
+
+
+def check_traffic(traffic: str) -> str:
+    """``traffic`` itself when it names a traffic law; a ValueError naming the choices."""
+    if traffic not in TRAFFIC_MODES:
+        choices = ", ".join(repr(m) for m in TRAFFIC_MODES)
+        raise ValueError(f"traffic must be one of {choices}, got {traffic!r}")
+    return traffic
+
 
 EMPTY, ON, WAITING = 0, 1, 2
 N_SAMPLES = 61
@@ -167,6 +214,11 @@ def entry_uniform_batch(seeds: np.ndarray, t: np.ndarray, n_slots: int) -> np.nd
     return (h >> np.uint64(11)).astype(np.float64) * _U53
 
 
+def reentry_cell(seed: int, t: int, slot: int) -> int:
+    """The cell a waiting car of ``slot`` draws at step ``t`` under stochastic traffic."""
+    return int(entry_uniform(seed, t, slot) * ROAD_LENGTH)
+
+
 def normalize_seed(seed: int) -> int:
     """Seeds are non-negative integers below 2**64."""
     seed = int(seed)
@@ -250,6 +302,71 @@ def crash_scalar(
     return False
 
 
+# -- the exclusion zone of stochastic traffic -------------------------------------------
+
+EGO_CELLS = ROAD_LENGTH + MAX_SPEED + 1
+"""Agent cells after a step: 0..104 (a finishing agent may overshoot cell 99). Beyond, on
+a run stepped past its end, the answers of cell 104 hold: nothing is ahead, nothing can
+catch the agent."""
+
+
+def ahead_gap(ego_speed: int) -> int:
+    """Least gap ahead of the agent at which a car may enter (the spec's brakeable gap)."""
+    return 2 * (ego_speed + 1)
+
+
+def _caught_from_behind() -> np.ndarray:
+    """``CAUGHT[v, w, e, c]``: a car of speed ``w`` at cell ``c < e`` in the agent's lane
+    meets an agent at ``e`` with speed ``v`` that speeds up every step, before the agent
+    reaches cell 100 and before the car leaves the road. All cases at once, stepped with
+    the crash test's own table (``FIRST_CONTACT``, the same samples as ``crash_scalar``)."""
+    v, w, e, c = np.meshgrid(
+        np.arange(MAX_SPEED + 1), np.arange(6), np.arange(EGO_CELLS), np.arange(ROAD_LENGTH),
+        indexing="ij",
+    )
+    agent, car = e.copy(), c.copy()
+    speed = np.maximum(v, MIN_SPEED)
+    caught = np.zeros(v.shape, dtype=bool)
+    live = (c < e) & (v >= MIN_SPEED) & (w >= 1)
+    while live.any():
+        speed = np.minimum(speed + 1, MAX_SPEED)
+        delta = car - agent
+        near = live & (delta >= -REACH) & (delta <= REACH)
+        k = FIRST_CONTACT[1, 1, speed, w, np.clip(delta + REACH, 0, 2 * REACH)]
+        on_road = agent + OFFSETS[speed, np.maximum(k, 0)] < ROAD_LENGTH
+        hit = near & (k >= 0) & on_road
+        caught |= hit
+        agent = agent + speed + 1
+        car = car + w + 1
+        live = live & ~hit & (agent < ROAD_LENGTH) & (car < ROAD_LENGTH)
+    return caught
+
+
+@functools.cache
+def entry_table() -> np.ndarray:
+    """``ENTRY[v, w, e, c]`` (bool): may a waiting car of speed ``w`` enter at cell ``c``
+    while the agent, after its move, is at cell ``e`` with speed ``v``? False inside the
+    exclusion zone (module docstring): ahead closer than ``ahead_gap(v)``, the agent's
+    cell, or behind where it would catch a full-speed agent. Built once, on first use;
+    the scalar and the batched step both read it, so they cannot disagree."""
+    _, _, e, c = np.meshgrid(
+        np.arange(MAX_SPEED + 1), np.arange(6), np.arange(EGO_CELLS), np.arange(ROAD_LENGTH),
+        indexing="ij",
+    )
+    gap = (2 * (np.arange(MAX_SPEED + 1) + 1)).reshape(-1, 1, 1, 1)
+    ahead_ok = (c > e) & (c - e >= gap)
+    behind_ok = (c < e) & ~_caught_from_behind()
+    table = ahead_ok | behind_ok
+    table.setflags(write=False)
+    return table
+
+
+def stochastic_entry_allowed(ego_cell: int, ego_speed: int, speed: int, cell: int) -> bool:
+    """May a car of ``speed`` enter at ``cell`` next to an agent at ``ego_cell`` with
+    ``ego_speed`` (after its move)? See ``entry_table``."""
+    return bool(entry_table()[ego_speed, speed, min(ego_cell, EGO_CELLS - 1), cell])
+
+
 # -- scalar step ------------------------------------------------------------------------
 
 
@@ -293,20 +410,36 @@ def entry_allowed(ego_cell: int, speed: int) -> bool:
     return ego_cell >= entry_guard(speed)
 
 
-def step_scalar(state: HighwayState, action: int, seed: int) -> tuple[HighwayState, StepOutcome]:
+def step_scalar(
+    state: HighwayState, action: int, seed: int, traffic: str = TRAFFIC_ENTRY
+) -> tuple[HighwayState, StepOutcome]:
     """One full step under ``seed``: ``advance``, then the re-entry draws of step ``t``.
 
     Re-entries are applied whatever the outcome, so the traffic of a step never depends on
-    whether the agent crashed (it depends on the agent's position only, via the guard)."""
+    whether the agent crashed (it depends on the agent's position only, via the guard).
+    ``traffic`` picks the law (module docstring); ``"entry"`` is v0's."""
     nxt, outcome = advance(state, action)
     status = list(nxt.status)
-    for j in range(MAX_CARS):
-        if (
-            status[j] == WAITING
-            and entry_allowed(nxt.ego_cell, nxt.speed[j])
-            and entry_uniform(seed, state.t, j) < P_ENTER
-        ):
-            status[j] = ON
+    cell = nxt.cell
+    if traffic == TRAFFIC_ENTRY:
+        for j in range(MAX_CARS):
+            if (
+                status[j] == WAITING
+                and entry_allowed(nxt.ego_cell, nxt.speed[j])
+                and entry_uniform(seed, state.t, j) < P_ENTER
+            ):
+                status[j] = ON
+    elif traffic == TRAFFIC_STOCHASTIC:
+        table = entry_table()
+        cells = list(cell)
+        for j in range(MAX_CARS):
+            if status[j] == WAITING:
+                c = reentry_cell(seed, state.t, j)
+                if table[nxt.ego_speed, nxt.speed[j], min(nxt.ego_cell, EGO_CELLS - 1), c]:
+                    status[j], cells[j] = ON, c
+        cell = tuple(cells)
+    else:
+        check_traffic(traffic)
     return (
         HighwayState(
             t=state.t + 1,
@@ -315,7 +448,7 @@ def step_scalar(state: HighwayState, action: int, seed: int) -> tuple[HighwaySta
             ego_speed=nxt.ego_speed,
             status=tuple(status),
             lane=nxt.lane,
-            cell=nxt.cell,
+            cell=cell,
             speed=nxt.speed,
         ),
         outcome,
@@ -377,9 +510,10 @@ class StateBatch:
 
 
 def step_batch(
-    batch: StateBatch, actions: np.ndarray, seeds: np.ndarray
+    batch: StateBatch, actions: np.ndarray, seeds: np.ndarray, traffic: str = TRAFFIC_ENTRY
 ) -> tuple[StateBatch, np.ndarray]:
     """``step_scalar`` for B states at once; returns the new batch and StepOutcome codes."""
+    check_traffic(traffic)
     a = np.asarray(actions, dtype=np.int64).reshape(-1)
     if np.any((a < 0) | (a >= N_ACTIONS)):
         raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}")
@@ -418,11 +552,18 @@ def step_batch(
     status = np.where(leaving, WAITING, batch.status)
     cells = np.where(on, np.where(leaving, 0, moved), batch.cell)
     u = entry_uniform_batch(seeds, batch.t, MAX_CARS)
-    enter = (
-        (status == WAITING)
-        & (new_cell[:, None] >= 4 * (batch.speed + 1))
-        & (u < P_ENTER)
-    )
+    if traffic == TRAFFIC_ENTRY:
+        enter = (
+            (status == WAITING)
+            & (new_cell[:, None] >= 4 * (batch.speed + 1))
+            & (u < P_ENTER)
+        )
+    else:
+        drawn = (u * ROAD_LENGTH).astype(np.int64)  # the scalar's int(u * 100), bit for bit
+        ego_cell = np.minimum(new_cell, EGO_CELLS - 1)[:, None]
+        allowed = entry_table()[v_new[:, None], batch.speed, ego_cell, drawn]
+        enter = (status == WAITING) & allowed
+        cells = np.where(enter, drawn, cells)
     status = np.where(enter, ON, status)
     ego = np.stack([lane_new, new_cell, v_new], axis=1)
     return (

@@ -1,4 +1,7 @@
-"""``pifuzz/Highway-v0``: the own Highway as a gymnasium environment (for training).
+"""``pifuzz/Highway-v0`` and ``-v1``: the own Highway as a gymnasium environment (training).
+
+``traffic`` picks the traffic law: ``"entry"`` (v0) or ``"stochastic"`` (v1, see
+``envs.highway.dynamics``); everything else is the same.
 
 ``reset(seed=s)`` draws the initial state *and* the traffic seed from ``s``, so an episode
 is a pure function of ``s`` and the actions. ``reset(options={"state": S, "traffic_seed":
@@ -18,8 +21,10 @@ from envs.highway.dynamics import (
     N_ACTIONS,
     REWARD_CRASH,
     REWARD_SUCCESS,
+    TRAFFIC_ENTRY,
     HighwayState,
     StepOutcome,
+    check_traffic,
     normalize_seed,
     random_initial_state,
     step_scalar,
@@ -32,7 +37,13 @@ from envs.highway.serialize import state_from_json
 class HighwayEnv(gym.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, render_mode: str | None = None, max_steps: int = DEFAULT_MAX_STEPS):
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        max_steps: int = DEFAULT_MAX_STEPS,
+        traffic: str = TRAFFIC_ENTRY,
+    ):
+        self.traffic = check_traffic(traffic)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if max_steps < 1:
@@ -75,7 +86,7 @@ class HighwayEnv(gym.Env):
         return observe(self._state), {"t": self._state.t}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        nxt, outcome = step_scalar(self.state, int(action), self._traffic_seed)
+        nxt, outcome = step_scalar(self.state, int(action), self._traffic_seed, self.traffic)
         self._state = nxt
         self._steps += 1
         reward = 0.0
