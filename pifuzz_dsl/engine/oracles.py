@@ -591,7 +591,10 @@ def perfect_bug(ev: StateEvaluation) -> OracleResult:
     }
     adapter = ev.ctx.adapter
     if isinstance(adapter, ExhaustiveSearch):
-        evidence["p_star_exact"] = adapter.min_failure_probability(ev.entry.state)
+        try:
+            evidence["p_star_exact"] = adapter.min_failure_probability(ev.entry.state)
+        except NotImplementedError:  # no exact value for this state (Highway-v1's budget)
+            pass
     finding = Finding("perfectbug", "bug", ev.entry.state, None, evidence)
     return OracleResult(True, [finding])
 
