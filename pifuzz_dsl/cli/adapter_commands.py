@@ -12,6 +12,8 @@ cannot be loaded), with one located line on stderr and no traceback.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -82,10 +84,24 @@ def _table(report: ContractReport, title: str) -> Table:
     return table
 
 
-def _load(spec: Path, policy: str | None, no_policy: bool, trust_pickle: bool,
-          allowed: tuple[str, ...], policy_allowed: tuple[str, ...]) -> dict[str, Any]:
+@dataclass
+class CheckTarget:
+    """What `check-adapter` checks: the adapter a spec names, a way to build another like
+    it (the spec's keyword arguments and horizon), and the policy whose runs compare."""
+
+    target: str
+    adapter: Any
+    factory: Callable[[], Any]
+    policy: Any = None
+    policy_source: str | None = None
+
+
+def load_target(spec: Path, *, policy: str | None = None, no_policy: bool = False,
+                trust_pickle: bool = False, allowed: tuple[str, ...] = (),
+                policy_allowed: tuple[str, ...] = ()) -> CheckTarget:
     """Spec, adapter (with a factory for a second one) and policy, loaded as `fuzz` loads
-    them; a `LoadError` or `PolicyLoadError` for anything that cannot be."""
+    them; a `LoadError` or `PolicyLoadError` for anything that cannot be. The spec's own
+    policy is loaded unless ``no_policy`` (or ``policy`` names another)."""
     from pifuzz_dsl import trust
     from pifuzz_dsl.engine.loading import LoadError, load_adapter, load_spec_or_ir, spec_policy
     from pifuzz_dsl.policies import load_policy
@@ -127,8 +143,7 @@ def _load(spec: Path, policy: str | None, no_policy: bool, trust_pickle: bool,
             except Exception:
                 adapter.close()
                 raise
-    return {"compiled": compiled, "adapter": adapter, "factory": build,
-            "policy": loaded_policy, "policy_source": source}
+    return CheckTarget(str(compiled.adapter), adapter, build, loaded_policy, source)
 
 
 def check_adapter_command(
@@ -184,13 +199,14 @@ def check_adapter_command(
                             ("--allow-policy-module", policy_allowed)):
             for prefix in given:
                 trust.normalize_prefix(prefix, flag)
-        parts = _load(spec, policy, no_policy, trust_pickle, allowed, policy_allowed)
+        parts = load_target(spec, policy=policy, no_policy=no_policy, trust_pickle=trust_pickle,
+                            allowed=allowed, policy_allowed=policy_allowed)
     except (LoadError, trust.TrustError) as err:
         raise _bad_input(str(err)) from None
     except PolicyLoadError as err:
         raise _bad_input(_located(spec, "policy", str(err)) if policy is None else str(err)) \
             from None
-    adapter = parts["adapter"]
+    adapter = parts.adapter
     budget = QUICK if quick else DEFAULT
     status = err_console.status("", spinner="dots")
     status.start()
@@ -199,21 +215,21 @@ def check_adapter_command(
         status.update(f"check-adapter: {name} …")
 
     try:
-        report = check_adapter(adapter, factory=parts["factory"], policy=parts["policy"],
+        report = check_adapter(adapter, factory=parts.factory, policy=parts.policy,
                                budget=budget, seed=seed, skip=tuple(skip or ()),
                                on_start=started)
     finally:
         status.stop()
         adapter.close()
-    target = parts["compiled"].adapter
-    who = parts["policy_source"] or "a stand-in policy keyed by the observation"
+    target = parts.target
+    who = parts.policy_source or "a stand-in policy keyed by the observation"
     console.print(_table(report, f"pifuzz check-adapter {spec} — {target}, {budget.name} "
                                  f"budget, policy: {who}"))
     counts = {s: sum(r.status == s for r in report.results) for s in ("pass", "fail", "skip")}
     console.print(f"{counts['pass']} passed, {counts['fail']} failed, {counts['skip']} skipped "
                   f"in {report.seconds:.1f} s", highlight=False)
     if json_out is not None:
-        data = {"spec": str(spec), "adapter": target, "policy": parts["policy_source"],
+        data = {"spec": str(spec), "adapter": target, "policy": parts.policy_source,
                 **report.to_json()}
         try:
             json_out.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")

@@ -52,7 +52,7 @@ from pifuzz_dsl.engine.adapter import (
 from pifuzz_dsl.engine.faults import EnvTimeout, deadline
 from pifuzz_dsl.engine.rollout import sample_action, single_rollout, to_jsonable_action
 from pifuzz_dsl.engine.seeds import derive_seed, generator
-from pifuzz_dsl.schema import SetType
+from pifuzz_dsl.schema import BoolType, IntType, SetType
 
 Status = Literal["pass", "fail", "skip"]
 
@@ -68,7 +68,8 @@ CHECKS: dict[str, str] = {
     "random-init": "random_init draws from the generator it is given only: the same "
     "generator seed gives the same state, whatever the global random state",
     "restore": "set_state + set_seed fix the run: the same state and seed give identical "
-    "runs (observations, rewards, actions, outcome), also after another run in between",
+    "runs (observations, rewards, actions, outcome), also after other runs in between; "
+    "get_state right after set_state gives the state back",
     "json-round-trip": "state_to_json is JSON, and state_from_json of it gives a state with "
     "the same JSON and the same runs",
     "fresh-adapter": "a state read from JSON by a new adapter instance runs exactly as in "
@@ -81,6 +82,9 @@ CHECKS: dict[str, str] = {
     "refused with CandidateRejected, never another exception, and realised ones run",
     "view-rejection": "a view outside the schema (a number past its bound or not finite, a "
     "set over capacity, a read-only value changed) is refused with CandidateRejected",
+    "helpers": "every helper the schema declares is implemented, and on the test states' "
+    "views with arguments drawn from its parameter types returns a value of its declared "
+    "type and bounds (a helper that raises or hangs breaks every operation that calls it)",
     "keyed-randomness": "removing one element of a set leaves the other elements' random "
     "draws unchanged: their trajectories under the same seed and actions stay the same",
     "state-vector": "state_vector is a finite 1-D float vector of one length for all states",
@@ -115,15 +119,17 @@ class ContractBudget:
     """Steps over which set elements are followed for ``keyed-randomness``."""
     search_nodes: int
     search_seconds: float
+    pstar_states: int
+    """States whose ``min_failure_probability`` is checked (an exact value can be costly)."""
     check_seconds: float
 
 
-QUICK = ContractBudget("quick", states=3, walk_steps=4, horizon=30, seeds=2, views=12,
-                       keyed_steps=12, search_nodes=60, search_seconds=5.0,
+QUICK = ContractBudget("quick", states=2, walk_steps=4, horizon=30, seeds=1, views=12,
+                       keyed_steps=12, search_nodes=60, search_seconds=5.0, pstar_states=1,
                        check_seconds=120.0)
 DEFAULT = ContractBudget("default", states=6, walk_steps=10, horizon=200, seeds=3, views=40,
                          keyed_steps=30, search_nodes=400, search_seconds=20.0,
-                         check_seconds=600.0)
+                         pstar_states=6, check_seconds=600.0)
 
 
 @dataclass(frozen=True)
@@ -390,16 +396,25 @@ def _check_restore(ctx: _Context) -> str:
     states = ctx.need_states()
     pairs = 0
     for k, state in enumerate(states):
+        ctx.adapter.set_state(state)
+        if _json_text(ctx.adapter, ctx.adapter.get_state()) != _json_text(ctx.adapter, state):
+            raise _Fail(f"{ctx.labels[k]}: get_state right after set_state gives another state")
         seeds = ctx.run_seeds(k)
         for r in seeds:
             ctx.reference(k, r)
-        # Runs in between must leave no trace: another state, and the other seeds.
+        # Back to back first (nothing in between), then after runs of another state and
+        # the other seeds: no run may leave a trace in the next.
+        r = seeds[-1]
+        why = ctx.reference(k, r).first_difference(trace(ctx.adapter, ctx.act, state, r))
+        if why:
+            raise _Fail(f"{ctx.labels[k]}, seed {r}: the same state and seed, run again right "
+                        f"away, gave another run ({why})")
         trace(ctx.adapter, ctx.act, states[(k + 1) % len(states)], seeds[0] + 1)
         for r in reversed(seeds):
             why = ctx.reference(k, r).first_difference(trace(ctx.adapter, ctx.act, state, r))
             if why:
-                raise _Fail(f"{ctx.labels[k]}, seed {r}: the same state and seed gave two "
-                            f"different runs ({why})")
+                raise _Fail(f"{ctx.labels[k]}, seed {r}: the same state and seed, run again "
+                            f"after other runs, gave another run ({why})")
             pairs += 1
     return f"{pairs} (state, seed) pairs ran bit-identically twice"
 
@@ -560,6 +575,50 @@ def _check_view_rejection(ctx: _Context) -> str:
     if not tried:
         raise _Skip("the schema has no bound, capacity or read-only mark to step outside of")
     return f"{tried} views outside the schema refused with CandidateRejected"
+
+
+def _returns_fit(value: Any, t: Any) -> bool:
+    if isinstance(t, BoolType):
+        return isinstance(value, (bool, np.bool_))
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        return False
+    if isinstance(t, IntType) and not float(value).is_integer():
+        return False
+    return bool(math.isfinite(float(value)) and t.lo <= value <= t.hi)
+
+
+def _check_helpers(ctx: _Context) -> str:
+    states = ctx.need_states()
+    declared = ctx.adapter.schema.helpers
+    if not declared:
+        raise _Skip("the schema declares no helper")
+    implemented = ctx.adapter.helpers()
+    missing = sorted(set(declared) - set(implemented))
+    if missing:
+        raise _Fail(f"the schema declares helper {missing[0]!r}, which helpers() does not "
+                    f"implement (it has: {', '.join(sorted(implemented)) or 'none'})")
+    calls = 0
+    for k, state in enumerate(states):
+        view = ctx.adapter.to_view(state)
+        rng = ctx.rng("helpers", k)
+        for name, sig in declared.items():
+            fn = implemented[name]
+            for j in range(max(1, ctx.budget.views // 4)):
+                args = [views.random_value(p.type, rng) if j % 2 else
+                        views.boundary_value(p.type, None, rng) for p in sig.params]
+                shown = f"{name}({', '.join(map(repr, args))})"
+                try:
+                    value = fn(copy.deepcopy(view), *args)
+                except EnvTimeout:
+                    raise
+                except Exception as err:
+                    raise _Fail(f"{ctx.labels[k]}: {shown} raised {type(err).__name__}: "
+                                f"{err}") from None
+                if not _returns_fit(value, sig.returns):
+                    raise _Fail(f"{ctx.labels[k]}: {shown} returned {value!r}, not a value of "
+                                f"its declared type {sig.returns.kind}")
+                calls += 1
+    return f"{len(declared)} helpers, {calls} calls returned values of their declared types"
 
 
 def _elements(ctx: _Context, path: views.Path) -> list[Any]:
@@ -781,7 +840,9 @@ def _check_batched(ctx: _Context) -> str:
     states = ctx.need_states()
     if not isinstance(ctx.adapter, BatchedRollouts):
         raise _Skip("the adapter offers no rollout_batch")
-    pairs = [(s, r) for k, s in enumerate(states) for r in ctx.run_seeds(k)]
+    # At least two seeds per state: a batch that mixes up seeds must show it.
+    extra = [derive_seed(ctx.seed, "contract-batch", k) for k in range(len(states))]
+    pairs = [(s, r) for k, s in enumerate(states) for r in [*ctx.run_seeds(k), extra[k]]]
     pairs += [pairs[0], (pairs[0][0], pairs[-1][1])]  # a repeat, and one state, other seed
     single = [single_rollout(ctx.adapter, ctx.act, s, r) for s, r in pairs]
     for order in (list(range(len(pairs))), list(reversed(range(len(pairs))))):
@@ -820,13 +881,17 @@ def _check_search(ctx: _Context) -> str:
     witnesses = getattr(adapter, "winning_actions", None)
     if not (exhaustive or bounded):
         raise _Skip("the adapter offers neither solvable nor search_winning_actions")
-    pairs = solvable = replayed = 0
+    pairs = solvable = replayed = unavailable = 0
     for k, state in enumerate(states):
         label = ctx.labels[k]
-        if exhaustive:
-            p = float(adapter.min_failure_probability(state))  # type: ignore[attr-defined]
-            if not 0.0 <= p <= 1.0:
-                raise _Fail(f"{label}: min_failure_probability is {p!r}, not in [0, 1]")
+        if exhaustive and k < ctx.budget.pstar_states:
+            try:
+                p = float(adapter.min_failure_probability(state))  # type: ignore[attr-defined]
+            except NotImplementedError:
+                unavailable += 1  # the engine reads this as "no exact value for this state"
+            else:
+                if not 0.0 <= p <= 1.0:
+                    raise _Fail(f"{label}: min_failure_probability is {p!r}, not in [0, 1]")
         for r in ctx.run_seeds(k)[:2]:
             pairs += 1
             won = ctx.reference(k, r).outcome is Outcome.SUCCESS
@@ -869,6 +934,8 @@ def _check_search(ctx: _Context) -> str:
                     raise _Fail(f"{label}, seed {r}: search_winning_actions claims no sequence "
                                 f"succeeds (exhausted), but {evidence}")
     what = f", {solvable} solvable" if exhaustive else ""
+    if unavailable:
+        what += f" ({unavailable} states without an exact P*: NotImplementedError)"
     return f"{pairs} (state, seed) pairs{what}, {replayed} witnesses replayed to success"
 
 
@@ -881,6 +948,7 @@ _RUNNERS: dict[str, Callable[[_Context], str]] = {
     "view-round-trip": _check_view_round_trip,
     "view-acceptance": _check_view_acceptance,
     "view-rejection": _check_view_rejection,
+    "helpers": _check_helpers,
     "keyed-randomness": _check_keyed,
     "state-vector": _check_state_vector,
     "observation-space": _check_observations,
