@@ -9,13 +9,24 @@ passes and 1 when one does not.
 
 from __future__ import annotations
 
+import time
 from collections import Counter
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from pifuzz_dsl.engine.loading import LoadError, OpenedCampaign
@@ -67,7 +78,12 @@ def report(
 
     The plot is the paper's Figure 3: cumulative unique bugs per oracle against pool
     size; several folders are aggregated as repeated runs (mean ± std)."""
-    from pifuzz_dsl.reports.report import FIGURE_FILE, write_report
+    from pifuzz_dsl.reports.report import (
+        FIGURE_FILE,
+        operation_rejection_table,
+        seed_precision_warnings,
+        write_report,
+    )
     from pifuzz_dsl.reports.runs import ReportError, read_run
     from pifuzz_dsl.reports.table import (
         COLUMNS,
@@ -103,9 +119,14 @@ def report(
     header, rows = ground_truth_table(runs)
     if rows:
         console.print(_rich_table("Against the perfect oracles", header, rows))
+        for warning in seed_precision_warnings(runs):
+            console.print(f"[yellow]warning:[/] {escape(warning)}", soft_wrap=True)
     header, rows = rejection_table(runs)
     if rows:
         console.print(_rich_table("Guard rejections", header, rows))
+    header, rows = operation_rejection_table(runs)
+    if rows:
+        console.print(_rich_table("Guard rejections per operation", header, rows))
     header, rows = fuzzer_table(runs)
     console.print(_rich_table("Fuzzer", header, rows))
     console.print(f"report: {escape(str(path))}\nfigure: {escape(str(out / FIGURE_FILE))}")
@@ -235,6 +256,7 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
     )
 
     console = Console(highlight=False)
+    progress = ReplayProgress(Console(stderr=True, highlight=False))
     try:
         path = bugs_file(bugs)
         try:
@@ -243,8 +265,10 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
             raise ReplayUsageError(str(err)) from None
         records = scan.records
         note = check_policy_file(path.parent, _meta(path.parent))
-        opened = open_campaign(path.parent, trust_pickle=trust_pickle)
-        evidence = campaign_evidence(opened)
+        with progress.phase("loading the campaign's adapter, policy and IR"):
+            opened = open_campaign(path.parent, trust_pickle=trust_pickle)
+        with progress.phase("reading the pool and the operators' streams"):
+            evidence = campaign_evidence(opened)
         writing = live_writer(path.parent) is not None
         problems = integrity_problems(path.parent, scan, evidence.pool, writing,
                                       evidence.dedup_tolerance)
@@ -255,8 +279,11 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
     records, pending = _judged_records(path.parent, records, len(evidence.pool))
     if pending:
         console.print(f"[yellow]note:[/] {escape(pending)}", soft_wrap=True)
-    replays = [replay_bug(opened, record, line, evidence=evidence)
-               for line, record in enumerate(records)]
+    replays: list[BugReplay] = []
+    with progress.records(len(records)) as advance:
+        for line, record in enumerate(records):
+            replays.append(replay_bug(opened, record, line, evidence=evidence))
+            advance(replays[-1])
     counts = tally(replays)
     rows = [[name, str(t.records), str(t.verified), str(t.failed), str(t.unverifiable)]
             for name, t in counts.items()]
@@ -283,6 +310,70 @@ def _replay_every_record(bugs: Path, trust_pickle: bool) -> None:
         console.print(f"[red]✗[/] {escape(problem)}", soft_wrap=True)
     if failed or unverifiable or problems:
         raise typer.Exit(EXIT_NOT_REPRODUCED)
+
+
+class ReplayProgress:
+    """What `replay --all` is doing, on stderr (stdout keeps the tables): on a terminal a
+    rich progress bar with the running tally per oracle, else a line at each phase and
+    every `LINE_EVERY_S` seconds. A campaign of a few hundred records takes minutes, and
+    printing nothing for that long reads as a hang."""
+
+    LINE_EVERY_S = 10.0
+
+    def __init__(self, console: Console) -> None:
+        self.console = console
+        self.live = console.is_terminal
+
+    @contextmanager
+    def phase(self, what: str) -> Iterator[None]:
+        if not self.live:
+            self.console.print(f"replay: {what} …", soft_wrap=True)
+            yield
+            return
+        with self.console.status(f"{what} …"):
+            yield
+
+    @contextmanager
+    def records(self, total: int) -> Iterator[Callable[[BugReplay], None]]:
+        """A callback to call after each record, with its replay."""
+        from pifuzz_dsl.reports.bug_replay import tally
+
+        seen: list[BugReplay] = []
+        start = last = time.monotonic()
+        done = [0]
+
+        def text() -> str:
+            per = ", ".join(f"{name} {t.verified}/{t.records}"
+                            for name, t in tally(seen).items())
+            return f"verified per oracle: {per}" if per else "replaying bug records"
+
+        def note(rep: BugReplay) -> None:
+            done[0] += 1
+            seen.append(rep)
+
+        if not self.live:
+            def advance(rep: BugReplay) -> None:
+                nonlocal last
+                note(rep)
+                now = time.monotonic()
+                if now - last >= self.LINE_EVERY_S or done[0] == total:
+                    last = now
+                    self.console.print(f"replay: {done[0]} of {total} records, "
+                                       f"{now - start:.0f} s; {text()}", soft_wrap=True)
+
+            yield advance
+            return
+        bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                       TimeElapsedColumn(), TimeRemainingColumn(), console=self.console,
+                       transient=True)
+        with bar:
+            task = bar.add_task("replaying bug records", total=total)
+
+            def advance_live(rep: BugReplay) -> None:
+                note(rep)
+                bar.update(task, advance=1, description=text())
+
+            yield advance_live
 
 
 def _judged_records(root: Path, records: list[dict], pool_size: int

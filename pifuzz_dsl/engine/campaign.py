@@ -153,6 +153,7 @@ class Campaign:
     store: CampaignStore | None = None
     tallies: dict[str, OracleTally] = field(default_factory=dict)
     rejections: Counter[str] = field(default_factory=Counter)
+    rejections_by_operation: Counter[tuple[str, str]] = field(default_factory=Counter)
     stopped_by: str | None = None
     executor: Executor | None = None
     """Where oracles run; by default in this process."""
@@ -232,6 +233,7 @@ class Campaign:
                 tally.flagged_states += bool(flagged)
                 tally.seconds += float((r.get("oracle_seconds") or {}).get(name, 0.0))
             self.rejections.update(judged.get("rejections") or {})
+            self.rejections_by_operation.update(_flat(judged.get("rejections_by_operation")))
             self.worker_rollouts += int(judged.get("rollouts", 0))
             self.worker_steps += int(judged.get("steps", 0))
         for bug in bugs:
@@ -349,6 +351,7 @@ class Campaign:
                 }
             )
         self.rejections.update(judgement.rejections)
+        self.rejections_by_operation.update(judgement.by_operation)
         self.worker_rollouts += judgement.rollouts
         self.worker_steps += judgement.steps
         self.judged += 1
@@ -358,6 +361,7 @@ class Campaign:
                 "rollouts": judgement.rollouts,
                 "steps": judgement.steps,
                 "rejections": dict(sorted(judgement.rejections.items())),
+                "rejections_by_operation": _nested(judgement.by_operation),
                 "errors": len(judgement.errors),
                 "bugs": len(judgement.findings),
             }
@@ -456,6 +460,7 @@ class Campaign:
             "rollout_steps": self.worker_steps,
             "rollouts_per_s": round(progress.rollouts_per_s, 1),
             "rejections": dict(sorted(self.rejections.items())),
+            "rejections_by_operation": _nested(self.rejections_by_operation),
             "environment_errors": {
                 "total": sum(self.env_errors.values()),
                 "by_oracle": dict(sorted(self.env_errors.items())),
@@ -486,6 +491,27 @@ def _outcomes(finding: Finding) -> dict[str, Any]:
         for key in ("p_phi", "witness_p_phi", "p_value", "p_star_per_seed", "p_star_exact")
         if key in ev
     }
+
+
+def _nested(counts: Counter[tuple[str, str]]) -> dict[str, dict[str, int]]:
+    """``{operation: {kind: n}}`` of rejection counts per (operation, kind): what
+    ``summary.json`` and a pool record's judgement keep for the report's breakdown."""
+    out: dict[str, dict[str, int]] = {}
+    for (op, kind), n in sorted(counts.items()):
+        out.setdefault(op, {})[kind] = n
+    return out
+
+
+def _flat(nested: Any) -> Counter[tuple[str, str]]:
+    """The counts `_nested` wrote (a record written before them has none: empty)."""
+    out: Counter[tuple[str, str]] = Counter()
+    if isinstance(nested, dict):
+        for op, kinds in nested.items():
+            if isinstance(kinds, dict):
+                for kind, n in kinds.items():
+                    if isinstance(n, int) and not isinstance(n, bool):
+                        out[str(op), str(kind)] += n
+    return out
 
 
 def _resolved(source: str) -> str | None:

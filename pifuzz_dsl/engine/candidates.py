@@ -61,6 +61,8 @@ class CandidateStream:
     budget: int
     _items: list[Candidate | Rejection] = field(default_factory=list)
     rejections: Counter[str] = field(default_factory=Counter)
+    by_operation: Counter[tuple[str, str]] = field(default_factory=Counter)
+    """Rejections per (operation, kind), for the report's breakdown per operation."""
     _view: dict[str, Any] | None = None
 
     def __len__(self) -> int:
@@ -83,10 +85,12 @@ class CandidateStream:
         kind = getattr(result, "kind", None)
         if kind is not None:
             self.rejections[kind] += 1
+            self.by_operation[op.name, kind] += 1
             return Rejection(op.name, kind, result.reason)
         try:
             state = self.adapter.from_view(self.state, result.view)
         except CandidateRejected as err:
             self.rejections["adapter"] += 1
+            self.by_operation[op.name, "adapter"] += 1
             return Rejection(op.name, "adapter", err.reason)
         return Candidate(state, op.name, dict(result.params), dict(result.picked))

@@ -52,6 +52,8 @@ class StateJudgement:
     findings: list[Finding]
     seconds: dict[str, float]
     rejections: Counter[str] = field(default_factory=Counter)
+    by_operation: Counter[tuple[str, str]] = field(default_factory=Counter)
+    """Rejections per (operation, kind)."""
     rollouts: int = 0
     steps: int = 0
     errors: list[dict[str, str]] = field(default_factory=list)
@@ -83,14 +85,17 @@ def judge_state(context: OracleContext, oracles: list[str], entry: PoolEntry) ->
         verdicts[name] = result.flagged
         findings.extend(result.findings)
     rejections: Counter[str] = Counter()
+    by_operation: Counter[tuple[str, str]] = Counter()
     for stream in (evaluation.unrelaxed, evaluation.relaxed):
         rejections.update(stream.rejections)
+        by_operation.update(stream.by_operation)
     return StateJudgement(
         index=entry.index,
         verdicts=verdicts,
         findings=findings,
         seconds=seconds,
         rejections=rejections,
+        by_operation=by_operation,
         rollouts=context.rollouts.stats.rollouts - before[0],
         steps=context.rollouts.stats.steps - before[1],
         errors=errors,

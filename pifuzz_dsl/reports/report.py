@@ -2,8 +2,9 @@
 
 The report is built once as a list of blocks (heading, paragraph, table, image, list)
 and rendered to either format, so the Markdown and HTML reports always say the same
-thing. It holds: the campaigns and their settings, the per-oracle table, Figure 3, guard
-rejections, fuzzer statistics and the top unique bugs with the command that replays
+thing. It holds: the campaigns and their settings, the per-oracle table, Figure 3 (with
+a warning where the seed oracles' precision says nothing), guard rejections in total and
+per operation, fuzzer statistics and the top unique bugs with the command that replays
 each one.
 """
 
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pifuzz_dsl.engine.oracles import REGISTRY
 from pifuzz_dsl.engine.store import BUGS_FILE
 from pifuzz_dsl.reports.figure import common_grid_size, plot_bugs_vs_pool
 from pifuzz_dsl.reports.runs import CampaignRun, oracle_order
@@ -28,6 +30,55 @@ from pifuzz_dsl.reports.table import (
 
 FIGURE_FILE = "bugs_vs_pool.png"
 TOP_BUGS = 10
+BY_OPERATION = "rejections_by_operation"
+"""The summary's rejection counts per operation and kind (absent before pifuzz kept them)."""
+
+
+def operation_rejection_table(runs: list[CampaignRun]) -> tuple[list[str], list[list[str]]]:
+    """Rejections broken down per operation: a row per (operation, kind), a column per
+    run; ``—`` for a run that kept no such counts (no summary, or written before them).
+    A guard that rejects nearly every candidate of one operation is invisible in the
+    totals when the other operations are fine; here it stands out."""
+    keys = sorted({(op, kind) for run in runs for op, kinds in _by_operation(run).items()
+                   for kind in kinds})
+    header = ["operation", "rejection", *[run.label for run in runs]]
+    rows = []
+    for op, kind in keys:
+        cells = [op, kind]
+        for run in runs:
+            counts = _by_operation(run)
+            kept = run.summary is not None and isinstance(run.summary.get(BY_OPERATION), dict)
+            cells.append(str(counts.get(op, {}).get(kind, 0)) if kept else "—")
+        rows.append(cells)
+    return header, rows
+
+
+def _by_operation(run: CampaignRun) -> dict[str, dict[str, int]]:
+    table = run.summary.get(BY_OPERATION) if run.summary is not None else None
+    if not isinstance(table, dict):
+        return {}
+    return {str(op): {str(k): n for k, n in kinds.items() if isinstance(n, int)}
+            for op, kinds in table.items() if isinstance(kinds, dict)}
+
+
+def seed_precision_warnings(runs: list[CampaignRun]) -> list[str]:
+    """A warning for each campaign on which PerfectSeedBug flagged exactly the states
+    FailureSeedBug did: under the recorded seeds every failure was avoidable, so each
+    seed oracle's precision against PerfectSeedBug is 1 by construction and says nothing
+    about it there (PerfectBug, over the seeds' distribution, still does)."""
+    out = []
+    for run in runs:
+        if "failureseedbug" not in run.oracles or "perfectseedbug" not in run.oracles:
+            continue
+        failures = {int(b["pool_index"]) for b in run.bugs if b["oracle"] == "failureseedbug"}
+        perfect = {int(b["pool_index"]) for b in run.bugs if b["oracle"] == "perfectseedbug"}
+        if failures and failures == perfect:
+            out.append(
+                f"{run.root}: PerfectSeedBug flagged exactly the {len(failures)} states "
+                "FailureSeedBug did: under its seed every failure was avoidable, so the seed "
+                "oracles' precision against PerfectSeedBug is 1 by construction and says "
+                "nothing on this campaign (compare MMBug with PerfectBug instead)")
+    return out
 
 
 @dataclass
@@ -119,20 +170,6 @@ def _describe_outcomes(outcomes: Any) -> str:
     return ", ".join(parts)
 
 
-# Which bug of a state to show and replay: one with a witness, the most specific first.
-_REPRESENTATIVE_ORDER = (
-    "mmseedbug2bug",
-    "mmseedbugbasic",
-    "mmbug",
-    "mmbugsound",
-    "mmseedbugext",
-    "ruleseedbug",
-    "perfectbug",
-    "perfectseedbug",
-    "failureseedbug",
-)
-
-
 @dataclass
 class BuggyState:
     run: CampaignRun
@@ -143,8 +180,9 @@ class BuggyState:
 
 
 def _rank(oracle: str) -> int:
-    order = _REPRESENTATIVE_ORDER
-    return order.index(oracle) if oracle in order else len(order)
+    """Which bug of a state to show and replay: the oracle's own rank (``Oracle.rank``:
+    one with a witness, the most specific first); another version's oracles last."""
+    return REGISTRY.rank(oracle)
 
 
 def top_states(runs: list[CampaignRun], limit: int = TOP_BUGS) -> list[BuggyState]:
@@ -245,10 +283,19 @@ def build_report(runs: list[CampaignRun], figure_name: str = FIGURE_FILE) -> lis
             "of the perfect oracle's states the oracle found."
         ))
         blocks.append(Table(header, rows))
+        for warning in seed_precision_warnings(runs):
+            blocks.append(Paragraph(f"Warning: {warning}."))
     blocks.append(Heading("Guard rejections"))
     header, rows = rejection_table(runs)
     if rows:
         blocks.append(Table(header, rows))
+        header, rows = operation_rejection_table(runs)
+        if rows:
+            blocks.append(Paragraph("Per operation:"))
+            blocks.append(Table(header, rows))
+        else:
+            blocks.append(Paragraph("Per operation: not recorded by these campaigns "
+                                    "(written before pifuzz kept the counts per operation)."))
     else:
         blocks.append(Paragraph("No candidate was rejected (or no campaign has a summary)."))
     blocks.append(Heading("Fuzzer"))
