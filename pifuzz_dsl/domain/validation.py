@@ -49,11 +49,14 @@ def format_path(steps: Iterable[Step]) -> str:
     return out or "the view"
 
 
-class ViewError(CandidateRejected):
+class ViewError(CandidateRejected, ValueError):
     """A view breaks its schema (or a diff breaks a read-only mark) at ``path``.
 
     ``path`` is where (``cars[2].speed``), ``problem`` what is wrong there; ``reason`` (what
-    the engine counts and shows) joins the two."""
+    the engine counts and shows) joins the two. It is also a ``ValueError``: adapters
+    that checked views by hand raised that for a malformed view (a missing variable, a
+    forged or repeated ``_id``), and callers and tests written against them still catch
+    it; the engine catches ``CandidateRejected`` and counts a rejection."""
 
     def __init__(self, path: str, problem: str) -> None:
         super().__init__(f"{path}: {problem}")

@@ -54,6 +54,15 @@ class NarrowEnvAdapter(EnvAdapter):
         self.inner = inner
         return self
 
+    def __getattr__(self, name: str) -> Any:
+        """Anything else is the narrow adapter's (a domain's own helpers such as a witness
+        search or a one-run reference): code that holds the wrapper, as tests and tools
+        that build a shipped adapter by its class do, still reaches them. Only called
+        when normal lookup fails, so nothing the wrapper defines is shadowed."""
+        if name == "inner" or name.startswith("__"):  # not built yet (``__new__``, copy)
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
     # -- attributes the engine reads ---------------------------------------------------
     @property  # type: ignore[override]
     def observation_space(self) -> gym.Space:
