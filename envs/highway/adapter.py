@@ -1,8 +1,12 @@
-"""``HighwayAdapter``: the own Highway behind the engine's ``EnvAdapter`` protocol.
+"""``HighwayAdapter``: the own Highway as a narrow adapter (``pifuzz_dsl.domain``).
 
-Besides the paper's simulator interface it offers both optional capabilities:
-``rollout_batch`` (numpy-batched, bit-identical to the one-at-a-time loop) and the exact
-searches of ``envs.highway.search`` (``solvable``, ``min_failure_probability``).
+``HighwaySimulator`` writes only the simulator: the paper's interface, the view of a state
+and how a validated `ViewDiff` changes one. The schema (``envs/highway/schema.py``) does
+the rest: bounds, the number of cars and the identity of a car (its ``_slot``) are checked
+before ``apply_diff`` runs. ``HighwayAdapter`` is the same class as an ``EnvAdapter``,
+the name specs and campaign folders use. Both optional capabilities stay: ``rollout_batch``
+(numpy-batched, bit-identical to the one-at-a-time loop) and the exact searches of
+``envs.highway.search`` (``solvable``, ``min_failure_probability``).
 
 Views (see ``envs/highway/schema.py``)::
 
@@ -30,17 +34,13 @@ from envs.highway.dynamics import (
     EMPTY,
     GAMMA,
     LANE_SPEEDS,
-    MAX_SPEED,
-    MIN_SPEED,
     N_ACTIONS,
     ON,
     REWARD_CRASH,
     REWARD_SUCCESS,
-    TRAFFIC_ENTRY,
     HighwayState,
     StateBatch,
     StepOutcome,
-    check_traffic,
     normalize_seed,
     random_initial_state,
     step_batch,
@@ -48,12 +48,13 @@ from envs.highway.dynamics import (
 )
 from envs.highway.observation import AHEAD, BEHIND, OBS_SIZE, observe, observe_batch
 from envs.highway.render import render_state
-from envs.highway.schema import MAX_CARS, N_LANES, ROAD_LENGTH, SCHEMA
+from envs.highway.schema import MAX_CARS, N_LANES, SCHEMA
 from envs.highway.serialize import state_from_json, state_to_json
+from pifuzz_dsl.domain import NarrowAdapter, ViewDiff
+from pifuzz_dsl.domain.wrapper import wrapper_class
 from pifuzz_dsl.engine.adapter import (
     ActFn,
     CandidateRejected,
-    EnvAdapter,
     Outcome,
     Run,
     SearchBudget,
@@ -86,22 +87,6 @@ def free(view: View, lane: int, cell: int) -> bool:
     return not any(c["lane"] == lane and c["cell"] == cell for c in view["cars"])
 
 
-def _int_field(record: dict[str, Any], key: str, where: str) -> int:
-    if key not in record:
-        raise ValueError(f"{where}: missing field {key!r}")
-    value = record[key]
-    if type(value) is int:  # the common case, checked first: from_view runs per candidate
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{where}.{key}: expected an int, got {value!r}")
-    return int(value)
-
-
-def _in_range(value: int, lo: int, hi: int, where: str) -> None:
-    if not lo <= value <= hi:
-        raise CandidateRejected(f"{where} = {value} is outside {lo}..{hi}")
-
-
 def diversity_vector(state: HighwayState) -> np.ndarray:
     """``[lane, cell, speed, gap ahead and behind in lane 0, the same in lane 1]``.
 
@@ -119,23 +104,24 @@ def diversity_vector(state: HighwayState) -> np.ndarray:
     return np.array([state.ego_lane, state.ego_cell, state.ego_speed, *gaps], dtype=np.float64)
 
 
-class HighwayAdapter(EnvAdapter):
+class HighwaySimulator(NarrowAdapter):
+    """The Highway simulator and its views; the engine uses it as ``HighwayAdapter``."""
+
     schema: ClassVar = SCHEMA
     gamma: float = GAMMA
 
-    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS, traffic: str = TRAFFIC_ENTRY) -> None:
-        """``traffic``: ``"entry"`` (``pifuzz/Highway-v0``) or ``"stochastic"`` (``-v1``;
-        a spec selects it with ``adapter "...:HighwayAdapter" { traffic: "stochastic" }``)."""
+    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS) -> None:
         if max_steps < 1:
             raise ValueError(f"max_steps must be ≥ 1, got {max_steps}")
         self.max_steps = max_steps
-        self.traffic = check_traffic(traffic)
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
         self._state: HighwayState | None = None
         self._seed = 0
         self._steps = 0
         self._done = False
+        self._view_of: HighwayState | None = None
+        self._view: View = {}
 
     # -- the paper's simulator interface -------------------------------------------
     def random_init(self, rng: np.random.Generator) -> HighwayState:
@@ -161,9 +147,7 @@ class HighwayAdapter(EnvAdapter):
         state = self._current()
         if self._done:
             raise RuntimeError("the run has ended; set_state() to start another")
-        nxt, outcome = step_scalar(
-            state, int(np.asarray(action).reshape(())), self._seed, self.traffic
-        )
+        nxt, outcome = step_scalar(state, int(np.asarray(action).reshape(())), self._seed)
         self._state = nxt
         self._steps += 1
         result: Outcome | None = _OUTCOME.get(outcome)
@@ -188,67 +172,49 @@ class HighwayAdapter(EnvAdapter):
         rejected as too close (measured: 717,665 trials for a pool of 20)."""
         return diversity_vector(state)
 
-    def to_view(self, state: HighwayState) -> View:
-        return {
-            "ego": {"lane": state.ego_lane, "cell": state.ego_cell, "speed": state.ego_speed},
-            "cars": [
-                {"lane": ln, "cell": c, "speed": w, "_slot": j}
-                for j, ln, c, w in state.cars_on_road()
-            ],
-        }
+    def read_view(self, state: HighwayState) -> View:
+        """The view of ``state``; the last one is kept, because an oracle diffs hundreds
+        of candidates against the view of one state."""
+        if self._view_of is not state:
+            self._view = {
+                "ego": {"lane": state.ego_lane, "cell": state.ego_cell, "speed": state.ego_speed},
+                "cars": [
+                    {"lane": ln, "cell": c, "speed": w, "_slot": j}
+                    for j, ln, c, w in state.cars_on_road()
+                ],
+            }
+            self._view_of = state
+        return self._view
 
-    def from_view(self, state: HighwayState, view: View) -> HighwayState:
-        ego = view.get("ego")
-        cars = view.get("cars")
-        if not isinstance(ego, dict) or not isinstance(cars, list):
-            raise ValueError("a Highway view needs 'ego' (a record) and 'cars' (a list)")
-        e_lane = _int_field(ego, "lane", "ego")
-        e_cell = _int_field(ego, "cell", "ego")
-        e_speed = _int_field(ego, "speed", "ego")
-        _in_range(e_lane, 0, N_LANES - 1, "ego.lane")
-        _in_range(e_cell, 0, ROAD_LENGTH - 1, "ego.cell")
-        _in_range(e_speed, MIN_SPEED, MAX_SPEED, "ego.speed")
-        if len(cars) > MAX_CARS:
-            raise CandidateRejected(f"{len(cars)} cars on the road, at most {MAX_CARS}")
-        status = [EMPTY if s == ON else s for s in state.status]
-        lane = [ln if s != EMPTY else 0 for s, ln in zip(status, state.lane, strict=True)]
-        cell = [0] * MAX_CARS
-        speed = [w if s != EMPTY else 0 for s, w in zip(status, state.speed, strict=True)]
-        claimed: set[int] = set()
-        unslotted: list[tuple[int, int, int]] = []
-        for i, car in enumerate(cars):
-            where = f"cars[{i}]"
-            if not isinstance(car, dict):
-                raise ValueError(f"{where}: expected a record, got {car!r}")
-            ln = _int_field(car, "lane", where)
-            c = _int_field(car, "cell", where)
-            w = _int_field(car, "speed", where)
-            _in_range(ln, 0, N_LANES - 1, f"{where}.lane")
-            _in_range(c, 0, ROAD_LENGTH - 1, f"{where}.cell")
-            _in_range(w, 1, 5, f"{where}.speed")
-            if ln == e_lane and c == e_cell:
-                raise CandidateRejected(f"{where} occupies the agent's cell ({ln}, {c})")
-            if "_slot" in car:
-                j = _int_field(car, "_slot", where)
-                if not 0 <= j < MAX_CARS or j in claimed:
-                    raise ValueError(f"{where}._slot = {j} is invalid or used twice")
-                claimed.add(j)
-                status[j], lane[j], cell[j], speed[j] = ON, ln, c, w
-            else:
-                unslotted.append((ln, c, w))
-        for ln, c, w in unslotted:
-            j = next(
-                (k for k in range(MAX_CARS) if status[k] == EMPTY and k not in claimed), None
-            )
-            if j is None:
-                raise CandidateRejected(f"no free car slot (all {MAX_CARS} in use)")
-            claimed.add(j)
-            status[j], lane[j], cell[j], speed[j] = ON, ln, c, w
+    def apply_diff(self, state: HighwayState, diff: ViewDiff) -> HighwayState:
+        """The candidate state: the schema has checked bounds, the number of cars and every
+        ``_slot``; what is left is what only the road knows (a car on the agent's cell, a
+        car added when no slot is free). Waiting cars and ``t`` come from ``state``."""
+        ego = diff.new["ego"]
+        e_lane, e_cell = ego["lane"], ego["cell"]
+        for i, car in enumerate(diff.new["cars"]):
+            if car["lane"] == e_lane and car["cell"] == e_cell:
+                raise CandidateRejected(f"cars[{i}] occupies the agent's cell ({e_lane}, {e_cell})")
+        status, lane = list(state.status), list(state.lane)
+        cell, speed = list(state.cell), list(state.speed)
+        cars = diff.set_change("cars")
+        if cars is not None:
+            for car in cars.removed:
+                j = car["_slot"]
+                status[j], lane[j], cell[j], speed[j] = EMPTY, 0, 0, 0
+            for edit in cars.changed:
+                j = edit.key
+                lane[j], cell[j], speed[j] = edit.new["lane"], edit.new["cell"], edit.new["speed"]
+            for car in cars.added:
+                j = next((k for k in range(MAX_CARS) if status[k] == EMPTY), None)
+                if j is None:
+                    raise CandidateRejected(f"no free car slot (all {MAX_CARS} in use)")
+                status[j], lane[j], cell[j], speed[j] = ON, car["lane"], car["cell"], car["speed"]
         return HighwayState(
             t=state.t,
             ego_lane=e_lane,
             ego_cell=e_cell,
-            ego_speed=e_speed,
+            ego_speed=ego["speed"],
             status=tuple(status),
             lane=tuple(lane),
             cell=tuple(cell),
@@ -303,7 +269,7 @@ class HighwayAdapter(EnvAdapter):
             actions = np.asarray(act(obs)).reshape(-1).astype(np.int64)
             if actions.shape[0] != live.size:
                 raise ValueError(f"act returned {actions.shape[0]} actions for {live.size} runs")
-            batch, codes = step_batch(batch, actions, seed_arr[live], self.traffic)
+            batch, codes = step_batch(batch, actions, seed_arr[live])
             steps += 1
             column = np.full(n, -1, dtype=np.int64)
             column[live] = actions
@@ -325,11 +291,11 @@ class HighwayAdapter(EnvAdapter):
 
     def solvable(self, state: HighwayState, seed: int) -> bool:
         """Does some action sequence reach cell 100 within the horizon under ``seed``?"""
-        return self.winning_actions(state, seed) is not None
+        return search.winning_actions(state, normalize_seed(seed), self.max_steps) is not None
 
     def winning_actions(self, state: HighwayState, seed: int) -> list[int] | None:
         """A succeeding action sequence under ``seed`` (a witness for ``solvable``)."""
-        return search.winning_actions(state, normalize_seed(seed), self.max_steps, self.traffic)
+        return search.winning_actions(state, normalize_seed(seed), self.max_steps)
 
     def search_winning_actions(
         self,
@@ -347,7 +313,7 @@ class HighwayAdapter(EnvAdapter):
         del budget, act, reference
         start = time.perf_counter()
         actions, nodes = search.winning_actions_counted(
-            state, normalize_seed(seed), self.max_steps, self.traffic
+            state, normalize_seed(seed), self.max_steps
         )
         return SearchResult(
             found=actions is not None,
@@ -361,5 +327,9 @@ class HighwayAdapter(EnvAdapter):
     def min_failure_probability(self, state: HighwayState) -> float:
         """P*_φ(s), exact (expectimax over the re-entry events; see ``search``). Under
         stochastic traffic only within a node budget, else ``ExactValueUnavailable``."""
-        return search.min_failure_probability(state, self.max_steps, self.traffic)
+        return search.min_failure_probability(state, self.max_steps)
 
+
+class HighwayAdapter(wrapper_class(HighwaySimulator)):  # type: ignore[misc]
+    """``HighwaySimulator`` as an ``EnvAdapter``: what specs name, the engine builds and
+    the tests hold (``from_view`` validates against the schema, then ``apply_diff``)."""

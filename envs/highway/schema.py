@@ -3,6 +3,10 @@
 Two lanes of 100 cells. Lane 0 holds the fast "speed maniacs" (speed 5), lane 1 the slow
 "safety freaks" (speed 1); other cars never change lane or speed. The agent drives at
 speed 2..4. A car at speed v moves v + 1 cells per step.
+
+A car of a view carries ``_slot``, the slot (and random stream) it occupies: the set's
+``identity``, so a diff says which car an operation moved. Nothing is read-only: every
+variable is a parameter of the scenario (the clock ``t`` is not part of the view).
 """
 
 from pifuzz_dsl.schema import (
@@ -30,6 +34,7 @@ SCHEMA = StateSchema(
         "cars": SetType(
             element=RecordType(fields={"lane": LANE, "cell": CELL, "speed": IntType(lo=1, hi=5)}),
             max_size=MAX_CARS,
+            identity="_slot",
         ),
     },
     helpers={

@@ -1,4 +1,4 @@
-"""``HighwayEnvAdapter``: highway-env's ``highway-fast-v0`` behind the engine's ``EnvAdapter``.
+"""``HighwayEnvAdapter``: highway-env's ``highway-fast-v0`` as a narrow adapter.
 
 The adapter drives highway-env itself (no re-implementation): a state is an exact snapshot
 of the unwrapped environment (``copy.deepcopy(env.unwrapped)``, 0.7–3.7 ms, see
@@ -34,6 +34,11 @@ Horizon: a run lasts at most ``max_steps`` = the configured ``duration`` in poli
 highway-env's truncation, which the adapter's horizon replaces, so that a state reached by
 a walk is judged over the same horizon as an initial one). Rewards are the environment's.
 
+``HighwayEnvSimulator`` writes the simulator and how a validated `ViewDiff` changes a
+snapshot; the schema checks bounds, the number of vehicles and each ``_id`` (the set's
+identity) before that. ``HighwayEnvAdapter`` is the same class as an ``EnvAdapter``, the
+name specs and campaign folders use.
+
 Views (``envs/highway_env/schema.py``)::
 
     {"ego": {"lane": 1, "x": 257.6, "speed": 29.99},
@@ -53,7 +58,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import os
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless: pygame needs a video driver
@@ -74,17 +78,15 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.highway_env.schema import (
     ENV_ID,
-    MAX_SPEED,
     MAX_VEHICLES,
-    MIN_SPEED,
     N_LANES,
-    ROAD_LENGTH,
     SCHEMA,
     VEHICLE_LENGTH,
 )
+from pifuzz_dsl.domain import NarrowAdapter, ViewDiff
+from pifuzz_dsl.domain.wrapper import wrapper_class
 from pifuzz_dsl.engine.adapter import (
     CandidateRejected,
-    EnvAdapter,
     Outcome,
     StepResult,
     View,
@@ -215,27 +217,10 @@ def _decode(data: Any) -> Any:
     raise ValueError(f"unexpected JSON object with keys {sorted(data)}")
 
 
-def _number(record: dict[str, Any], key: str, where: str) -> float:
-    if key not in record:
-        raise ValueError(f"{where}: missing field {key!r}")
-    value = record[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{where}.{key}: expected a number, got {value!r}")
-    return float(value)
-
-
-def _integer(record: dict[str, Any], key: str, where: str) -> int:
-    if key not in record:
-        raise ValueError(f"{where}: missing field {key!r}")
-    value = record[key]
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{where}.{key}: expected an int, got {value!r}")
-    return int(value)
-
-
-class HighwayEnvAdapter(EnvAdapter):
+class HighwayEnvSimulator(NarrowAdapter):
     """highway-env ``highway-fast-v0`` with ``lanes_count`` lanes and ``vehicles_count``
-    traffic vehicles. Kinematics observations (5 × 5, normalised), DiscreteMetaAction."""
+    traffic vehicles. Kinematics observations (5 × 5, normalised), DiscreteMetaAction.
+    The engine uses it as ``HighwayEnvAdapter``."""
 
     schema: ClassVar = SCHEMA
     gamma: float = GAMMA
@@ -265,6 +250,8 @@ class HighwayEnvAdapter(EnvAdapter):
         self._steps = 0
         self._done = False
         self._viewer: Any = None
+        self._view_of: HighwayEnvState | None = None
+        self._view: View = {}
 
     def _make_env(self) -> AbstractEnv:
         env = gym.make(
@@ -347,58 +334,62 @@ class HighwayEnvAdapter(EnvAdapter):
         of all trials are zero-length walks, always too close)."""
         return np.asarray(state.env.observation_type.observe(), dtype=np.float64).ravel()
 
-    def to_view(self, state: HighwayEnvState) -> View:
-        env = state.env
-        ego = env.vehicle
-        return {
-            "ego": _vehicle_view(ego),
-            "vehicles": [
-                {**_vehicle_view(v), "_id": vid}
-                for v, vid in zip(env.road.vehicles, state.ids, strict=True)
-                if v is not ego
-            ],
-        }
+    def read_view(self, state: HighwayEnvState) -> View:
+        """The view of ``state``; the last one is kept (an oracle diffs hundreds of
+        candidates against one state's view)."""
+        if self._view_of is not state:
+            env = state.env
+            ego = env.vehicle
+            self._view = {
+                "ego": _vehicle_view(ego),
+                "vehicles": [
+                    {**_vehicle_view(v), "_id": vid}
+                    for v, vid in zip(env.road.vehicles, state.ids, strict=True)
+                    if v is not ego
+                ],
+            }
+            self._view_of = state
+        return self._view
 
-    def from_view(self, state: HighwayEnvState, view: View) -> HighwayEnvState:
-        ego_view = view.get("ego") if isinstance(view, dict) else None
-        vehicles_view = view.get("vehicles") if isinstance(view, dict) else None
-        if not isinstance(ego_view, dict) or not isinstance(vehicles_view, list):
-            raise ValueError("a highway_env view needs 'ego' (a record) and 'vehicles' (a list)")
-        if len(vehicles_view) > MAX_VEHICLES:
-            raise CandidateRejected(
-                f"{len(vehicles_view)} vehicles, at most {MAX_VEHICLES} (schema bound)"
-            )
+    def apply_diff(self, state: HighwayEnvState, diff: ViewDiff) -> HighwayEnvState:
+        """A copy of the snapshot changed as ``diff`` says. The schema has checked bounds
+        (lane, road, speed), the number of vehicles and every ``_id``; rejected here is
+        what only the road knows: a lane beyond the configured ``lanes_count`` and two
+        bodies that overlap after the change."""
+        new = diff.new
+        records = [("ego", new["ego"])] + [
+            (f"vehicles[{i}]", r) for i, r in enumerate(new["vehicles"])
+        ]
+        for where, record in records:
+            if record["lane"] >= self.lanes_count:
+                raise CandidateRejected(
+                    f"{where}.lane = {record['lane']} is not a lane (0..{self.lanes_count - 1})"
+                )
+        change = diff.set_change("vehicles")
+        edited = {c.key for c in change.changed} if change is not None else set()
+        gone = {e["_id"] for e in change.removed} if change is not None else set()
         env = copy.deepcopy(state.env)
         road = env.road
         ego = env.vehicle
         by_id = {vid: v for v, vid in zip(road.vehicles, state.ids, strict=True) if v is not ego}
         touched: list[Vehicle] = []
-        kept: dict[int, Vehicle] = {}
         added: list[Vehicle] = []
-        lane, x, speed = self._read(ego_view, "ego")
-        if self._place(road, ego, lane, x, speed):
+        if diff.touches("ego"):
+            self._place(road, ego, *_record(new["ego"]))
             touched.append(ego)
-        for i, record in enumerate(vehicles_view):
-            where = f"vehicles[{i}]"
-            if not isinstance(record, dict):
-                raise ValueError(f"{where}: expected a record, got {record!r}")
-            lane, x, speed = self._read(record, where)
-            if "_id" in record:
-                vid = _integer(record, "_id", where)
-                if vid not in by_id or vid in kept:
-                    raise ValueError(f"{where}._id = {vid} is unknown or used twice")
-                v = by_id[vid]
-                kept[vid] = v
-                if self._place(road, v, lane, x, speed):
-                    touched.append(v)
-            else:
-                v = self._new_vehicle(road, ego.lane_index[:2], lane, x, speed)
+        for record in new["vehicles"]:
+            if "_id" not in record:
+                v = self._new_vehicle(road, ego.lane_index[:2], *_record(record))
                 added.append(v)
+                touched.append(v)
+            elif record["_id"] in edited:
+                v = by_id[record["_id"]]
+                self._place(road, v, *_record(record))
                 touched.append(v)
         vehicles: list[Vehicle] = []
         ids: list[int] = []
         for v, vid in zip(road.vehicles, state.ids, strict=True):
-            if v is ego or vid in kept:
+            if vid not in gone:
                 vehicles.append(v)
                 ids.append(vid)
         next_id = state.next_id
@@ -417,27 +408,10 @@ class HighwayEnvAdapter(EnvAdapter):
         road.vehicles = vehicles
         return HighwayEnvState(env=env, ids=tuple(ids), next_id=next_id)
 
-    def _read(self, record: dict[str, Any], where: str) -> tuple[int, float, float]:
-        """``(lane, x, speed)`` of a view record, rejected when the road cannot hold it."""
-        lane = _integer(record, "lane", where)
-        x = _number(record, "x", where)
-        speed = _number(record, "speed", where)
-        if not 0 <= lane < self.lanes_count:
-            raise CandidateRejected(
-                f"{where}.lane = {lane} is not a lane (0..{self.lanes_count - 1})"
-            )
-        if not (math.isfinite(x) and 0.0 <= x <= ROAD_LENGTH):
-            raise CandidateRejected(f"{where}.x = {x} is off the road (0..{ROAD_LENGTH:g} m)")
-        if not (math.isfinite(speed) and MIN_SPEED <= speed <= MAX_SPEED):
-            raise CandidateRejected(f"{where}.speed = {speed} is outside {MIN_SPEED}..{MAX_SPEED}")
-        return lane, x, speed
-
     @staticmethod
-    def _place(road: Any, v: Vehicle, lane: int, x: float, speed: float) -> bool:
-        """Apply a view record to an existing vehicle; True when anything changed."""
-        old_lane, old_x, old_speed = _vehicle_view(v).values()
-        if (lane, x, speed) == (old_lane, old_x, old_speed):
-            return False
+    def _place(road: Any, v: Vehicle, lane: int, x: float, speed: float) -> None:
+        """Apply a changed view record to an existing vehicle."""
+        old_lane, old_x, _ = _vehicle_view(v).values()
         if lane != old_lane:
             index = (v.lane_index[0], v.lane_index[1], lane)
             target = road.network.get_lane(index)
@@ -450,7 +424,6 @@ class HighwayEnvAdapter(EnvAdapter):
         v.speed = speed
         v.lane_index = road.network.get_closest_lane_index(v.position, v.heading)
         v.lane = road.network.get_lane(v.lane_index)
-        return True
 
     def _new_vehicle(
         self, road: Any, segment: tuple[str, str], lane: int, x: float, speed: float
@@ -585,6 +558,11 @@ def _vehicle_view(v: Vehicle) -> dict[str, Any]:
     return {"lane": int(v.lane_index[2]), "x": float(v.position[0]), "speed": float(v.speed)}
 
 
+def _record(record: View) -> tuple[int, float, float]:
+    """``(lane, x, speed)`` of a validated view record (an int given for a float is one)."""
+    return int(record["lane"]), float(record["x"]), float(record["speed"])
+
+
 def _overlap(a: Vehicle, b: Vehicle) -> bool:
     """Do the two vehicles' bodies (5 m × 2 m, along the road) intersect?"""
     dx = abs(float(a.position[0]) - float(b.position[0]))
@@ -597,10 +575,16 @@ def _plain_config(config: dict[str, Any]) -> Any:
     return json.loads(json.dumps(config))
 
 
+class HighwayEnvAdapter(wrapper_class(HighwayEnvSimulator)):  # type: ignore[misc]
+    """``HighwayEnvSimulator`` as an ``EnvAdapter``: what specs name, the engine builds and
+    the tests hold (``from_view`` validates against the schema, then ``apply_diff``)."""
+
+
 __all__ = [
     "ENV_ID",
     "GAMMA",
     "HighwayEnvAdapter",
+    "HighwayEnvSimulator",
     "HighwayEnvState",
     "env_config",
     "free",

@@ -10,7 +10,9 @@ DESIGN.md §6), and a view may hold up to ``MAX_VEHICLES`` once operations add s
 A view: ``ego = {lane, x, speed}`` and ``vehicles = [{lane, x, speed}, ...]`` with ``x``
 the longitudinal position in metres along the road and ``lane`` the lane index (0 is
 the leftmost lane). Other fields of a vehicle (heading, target speed, IDM parameters)
-stay in the adapter's state and in ``_``-prefixed keys.
+stay in the adapter's state and in ``_``-prefixed keys: ``_id``, a vehicle's stable id,
+is the set's ``identity``, so a diff says which vehicle an operation moved. Nothing is
+read-only: a state is a snapshot, every variable a parameter of the scenario.
 """
 
 from pifuzz_dsl.schema import (
@@ -45,7 +47,7 @@ SCHEMA = StateSchema(
     ),
     variables={
         "ego": VEHICLE,
-        "vehicles": SetType(element=VEHICLE, max_size=MAX_VEHICLES),
+        "vehicles": SetType(element=VEHICLE, max_size=MAX_VEHICLES, identity="_id"),
     },
     helpers={
         "free": HelperSignature(
