@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium.envs.toy_text.cliffwalking import CliffWalkingEnv
 
 from pifuzz_dsl.domain.gym_adapter import GymAdapter
-from pifuzz_dsl.engine.adapter import Outcome
+from pifuzz_dsl.engine.adapter import Outcome, StepResult
 from pifuzz_dsl.schema import IntType, RecordType, SetType, StateSchema
 
 ROWS, COLS = 4, 12
@@ -88,6 +88,10 @@ class CliffWalkingAdapter(GymAdapter):
             return Outcome.FAILURE
         return super().outcome(env, obs, reward, terminated, truncated)
 
-    def observe(self):
+    def observe(self):  # what the policy was trained on, not the env's cell index
         super().observe()  # checks there is a live state
         return encode(self._env._cliff, int(self._env.s))
+
+    def step(self, action):
+        result = super().step(action)
+        return StepResult(self.observe(), result.reward, result.outcome)

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from gymnasium.envs.toy_text.cliffwalking import CliffWalkingEnv
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -118,6 +119,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--evaluate", type=Path, help="only evaluate this zip")
     parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--checkpoints", type=Path, help="save a checkpoint every 50k steps here")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.evaluate is not None:
@@ -126,10 +128,13 @@ def main() -> None:
     venv = make_vec_env(RandomCliff, n_envs=8, seed=args.seed, vec_env_cls=DummyVecEnv)
     model = PPO(
         "MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0,
-        n_steps=256, batch_size=256, gamma=GAMMA, ent_coef=0.01, learning_rate=5e-4,
+        n_steps=256, batch_size=256, n_epochs=4, gamma=GAMMA, ent_coef=0.01, learning_rate=5e-4,
     )
     start = time.time()
-    model.learn(args.steps)
+    callback = None
+    if args.checkpoints is not None:
+        callback = CheckpointCallback(50_000 // 8, str(args.checkpoints), name_prefix="ppo")
+    model.learn(args.steps, callback=callback)
     seconds = time.time() - start
     model.save(OUT)
     record = {

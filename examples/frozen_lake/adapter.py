@@ -17,6 +17,7 @@ import numpy as np
 from gymnasium.envs.toy_text.frozen_lake import generate_random_map
 
 from pifuzz_dsl.domain.gym_adapter import GymAdapter
+from pifuzz_dsl.engine.adapter import StepResult
 from pifuzz_dsl.schema import IntType, RecordType, SetType, StateSchema
 
 SIZE = 6
@@ -71,6 +72,10 @@ class FrozenLakeAdapter(GymAdapter):
         return {"holes": [{"row": r, "col": c} for r in range(SIZE) for c in range(SIZE)
                           if desc[r][c] == "H"]}
 
-    def observe(self):
+    def observe(self):  # what the policy was trained on, not the env's cell index
         super().observe()  # checks there is a live state
         return encode(self._env.desc == b"H", int(self._env.s))
+
+    def step(self, action):
+        result = super().step(action)
+        return StepResult(self.observe(), result.reward, result.outcome)

@@ -15,6 +15,7 @@ from pifuzz_dsl.cli import (
     bench_commands,
     crosscheck_commands,
     engine_commands,
+    init_commands,
     lang_commands,
     regress_commands,
     report_commands,
@@ -46,6 +47,7 @@ bench_commands.register(app)
 crosscheck_commands.register(app)
 regress_commands.register(app)
 adapter_commands.register(app)
+init_commands.register(app)
 
 
 def run() -> None:

@@ -1,0 +1,1 @@
+"""Templates that ``pifuzz init`` fills in (package data: read with importlib.resources)."""
