@@ -14,14 +14,18 @@ exactly this (docs/security.md says the same for users):
 (c) ``.py`` files inside the spec's own folder tree that the spec names by a relative
     path: ``adapter "my_adapter.py:MyAdapter"``, ``policy "my_policy.py:act"``, or the
     module form ``"my_env.adapter:MyAdapter"`` for ``my_env/adapter.py`` beside the spec.
-    Such a file is loaded on its own, without any PYTHONPATH.
+    Without any PYTHONPATH: the spec's folder is a package of its own (`SpecFolder`,
+    ``pifuzz_spec_<hash>``), so such code may import its siblings, relatively or by their
+    plain names, and two spec folders never share a module; each file that runs is read
+    once and hashed, and ``campaign.json`` records them all (``trust.spec_files``).
 
 Code that a *record* names (``campaign.json``, a campaign's IR copy) is imported only if
 it is one of those for this run (the record's own allow-lists grant nothing), it lies
 outside the campaign folder, a spec-local file is one the recorded spec (still on disk)
-declares, and its sha256 equals the recorded one. The hash is taken of the bytes read
-once, before anything runs, and those very bytes are what is executed: no cached
-``.pyc``, no second read.
+declares, and its sha256 equals the recorded one (what such a file imports from beside
+the spec: one of the recorded ``spec_files``, with its recorded sha256). The hash is
+taken of the bytes read once, before anything runs, and those very bytes are what is
+executed: no cached ``.pyc``, no second read.
 
 Everything else raises `TrustError`, whose message names what was refused, who named it,
 and the flag that would allow it; the CLI prints it and exits with status 2.
@@ -102,6 +106,10 @@ class Trust:
     way (the compiler's schema lookup) that are not handed a hash themselves."""
     pinned: tuple[tuple[str, str], ...] = ()
     """(file, sha256) pairs the parent process verified: a worker imports the same bytes."""
+    recorded_files: tuple[tuple[str, str], ...] = ()
+    """Record origin: (file, sha256) of every file beside the spec that the campaign's
+    code imported (``trust.spec_files`` of ``campaign.json``): the only ones a replay
+    lets that code import from there."""
     flags: Flags = "fuzz"
     """Which command's flags a refusal suggests."""
 
@@ -119,6 +127,9 @@ class Resolved:
     sha256: str | None = None
     data: bytes | None = field(default=None, repr=False)
     """The verified bytes to execute (files and hash-checked modules)."""
+    gate: Trust | None = field(default=None, repr=False, compare=False)
+    """Spec-local code: the trust context that governs what it imports from beside the
+    spec (its folder is a package of its own, `SpecFolder`)."""
 
     def record(self) -> dict[str, Any]:
         """What ``campaign.json`` keeps so that a replay can check the same code."""
@@ -462,7 +473,8 @@ def resolve(target: str, role: Role, trust: Trust, recorded_sha256: str | None =
                       f"({trust.spec_file}) names", file=local)
     data = _read_regular(local, MAX_CODE_BYTES, f"{role} file")
     digest = _check_sha(role, target, trust, local, data, recorded_sha256)
-    return Resolved(target, "spec-local", _synthetic_name(role, local), attr, local, digest, data)
+    name = _spec_module_name(local, trust) or _synthetic_name(role, local)
+    return Resolved(target, "spec-local", name, attr, local, digest, data, gate=trust)
 
 
 def _path_spec(module: str) -> Any:
@@ -526,10 +538,26 @@ def _module_file(module: str, role: Role, target: str, trust: Trust) -> str:
 
 
 class _VerifiedSourceLoader(importlib.abc.InspectLoader):
-    """Runs exactly the bytes that were hashed: never a cached .pyc, never a re-read."""
+    """Runs exactly the bytes that were hashed: never a cached .pyc, never a re-read.
+    For a module beside a spec (``folder``), its imports of modules in that folder go to
+    the folder's package (`_folder_import`), and the file is remembered as executed."""
 
-    def __init__(self, path: str, data: bytes, package: bool) -> None:
+    def __init__(self, path: str, data: bytes, package: bool,
+                 folder: SpecFolder | None = None, sha256: str | None = None) -> None:
         self._path, self._data, self._package = path, data, package
+        self._folder, self._sha256 = folder, sha256
+
+    def exec_module(self, module: ModuleType) -> None:
+        if self._folder is not None:
+            import builtins
+
+            if not self._folder.legacy:
+                own = dict(vars(builtins))
+                own["__import__"] = _folder_import(self._folder)
+                module.__dict__["__builtins__"] = own
+            assert self._sha256 is not None
+            self._folder.loaded[self._path] = self._sha256
+        super().exec_module(module)
 
     def get_source(self, fullname: str) -> str:
         return importlib.util.decode_source(self._data)
@@ -547,6 +575,209 @@ class _VerifiedSourceLoader(importlib.abc.InspectLoader):
 _LOADED: dict[str, tuple[str, ModuleType]] = {}
 """file -> (sha256, module) for code this process has executed from verified bytes."""
 
+SPEC_PACKAGE_PREFIX = "pifuzz_spec_"
+"""Code beside a spec is imported as modules of one package per spec folder, named after
+the folder (``pifuzz_spec_<hash of its path>``): two specs in different folders, each with
+its own ``adapter.py``, never share or shadow a module, and the name is the same in every
+process (objects pickled between workers find their classes)."""
+
+
+def _spec_package(root: str) -> str:
+    return SPEC_PACKAGE_PREFIX + hashlib.sha256(root.encode()).hexdigest()[:16]
+
+
+def _spec_module_name(file: str, trust: Trust) -> str | None:
+    """``pifuzz_spec_<h>.pkg.mod`` for ``pkg/mod.py`` in the spec's folder; None when a
+    part of its path is no Python name (``my-adapter.py``: it is loaded on its own)."""
+    if trust.spec_root is None:
+        return None
+    root = os.path.realpath(trust.spec_root)
+    parts = list(Path(os.path.relpath(file, root)).parts)
+    if not parts or not parts[-1].endswith(".py"):
+        return None
+    parts[-1] = parts[-1][:-3]
+    if parts[-1] == "__init__":
+        parts.pop()
+    if not parts or not all(p.isidentifier() for p in parts):
+        return None
+    return ".".join([_spec_package(root), *parts])
+
+
+def _trust_key(trust: Trust) -> tuple[Any, ...]:
+    """What decides which files beside a spec its code may import (not who named it)."""
+    return (trust.origin, trust.campaign_root, trust.recorded_files, trust.pinned)
+
+
+@dataclass
+class SpecFolder:
+    """One spec folder as a package: what its code imports from beside the spec is found
+    here, checked by the trust context it was opened with, and remembered with its
+    sha256 (for ``campaign.json`` and for worker processes)."""
+
+    root: str
+    package: str
+    trust: Trust
+    verified: dict[str, tuple[str, bytes]] = field(default_factory=dict)
+    """file -> (sha256, bytes) read and checked once, before they ran (or will run)."""
+    loaded: dict[str, str] = field(default_factory=dict)
+    """file -> sha256 of every file executed from this folder."""
+
+    def locate(self, name: str) -> tuple[str, bool] | None:
+        """(path, is_package) of module ``name`` (dotted, below the package) in the
+        folder: ``a/b.py``, ``a/b/__init__.py``, or a folder ``a/b`` holding Python code
+        (a package without an ``__init__``); None when there is none."""
+        base = os.path.join(self.root, *name.split("."))
+        if os.path.isfile(base + ".py"):
+            return base + ".py", False
+        if os.path.isfile(os.path.join(base, "__init__.py")):
+            return os.path.join(base, "__init__.py"), True
+        if os.path.isdir(base) and _holds_python(base):
+            return base, True
+        return None
+
+    @property
+    def legacy(self) -> bool:
+        """A record written before pifuzz kept ``spec_files``: its code imported its
+        siblings (if at all) through ``PYTHONPATH``, so they are imported that way again
+        (unredirected) rather than refused as unrecorded."""
+        return self.trust.origin == "record" and not self.trust.recorded_files
+
+    def bytes_of(self, path: str) -> tuple[str, bytes]:
+        """The verified bytes of ``path`` (read once): inside the folder (no symbolic link
+        out), never inside the campaign folder, pinned files unchanged, and for a record
+        only files the campaign recorded, with the recorded sha256."""
+        real = os.path.realpath(path)
+        if real in self.verified:
+            return self.verified[real]
+        trust = self.trust
+        if not _inside(real, self.root):
+            raise _error(trust, f"{path} resolves outside the spec's folder ({self.root}); "
+                         f"not imported ({SECURITY_DOC})")
+        if trust.campaign_root is not None and _inside(real, os.path.realpath(
+                trust.campaign_root)):
+            raise _error(trust, f"{real} lies inside the campaign folder, whose contents are "
+                         f"data and never imported ({SECURITY_DOC})")
+        data = _read_regular(real, MAX_CODE_BYTES, "module beside the spec")
+        digest = sha256_of(data)
+        for pinned_file, pinned_sha in trust.pinned:
+            if pinned_file == real and pinned_sha != digest:
+                raise _error(trust, f"{real} changed while pifuzz ran (sha256 "
+                             f"{digest[:12]}…, verified as {pinned_sha[:12]}…); not imported")
+        if trust.origin == "record":
+            recorded = dict(trust.recorded_files).get(real)
+            if recorded is None:
+                raise _error(trust, f"{real}: the campaign's code imports it from beside the "
+                             "spec, but the campaign records no sha256 for it, so it cannot "
+                             f"be checked before import; not imported ({SECURITY_DOC})")
+            if recorded != digest:
+                raise _error(trust, f"{real} has sha256 {digest[:12]}…, which differs from "
+                             f"the campaign's recorded {recorded[:12]}…: the code changed "
+                             f"since the campaign, so it is not imported ({SECURITY_DOC})")
+        self.verified[real] = (digest, data)
+        return digest, data
+
+
+_FOLDERS: dict[str, SpecFolder] = {}
+"""package name -> the spec folder it stands for, in this process."""
+
+
+def _holds_python(folder: str) -> bool:
+    try:
+        return any(e.endswith(".py") or os.path.isdir(os.path.join(folder, e))
+                   for e in os.listdir(folder) if not e.startswith("."))
+    except OSError:
+        return False
+
+
+def _open_folder(trust: Trust) -> SpecFolder:
+    """The package of the spec's folder under ``trust``. Opened again under another
+    trust context (a replay after a fuzz in one process), its modules are forgotten, so
+    that every file is checked again under the new rules before it runs."""
+    assert trust.spec_root is not None
+    root = os.path.realpath(trust.spec_root)
+    package = _spec_package(root)
+    folder = _FOLDERS.get(package)
+    if folder is not None and _trust_key(folder.trust) == _trust_key(trust):
+        return folder
+    if folder is not None:
+        for name in [m for m in sys.modules if m == package or m.startswith(package + ".")]:
+            del sys.modules[name]
+        for file in folder.loaded:
+            _LOADED.pop(file, None)
+    folder = SpecFolder(root, package, trust)
+    _FOLDERS[package] = folder
+    if not any(isinstance(f, _SpecFolderFinder) for f in sys.meta_path):
+        sys.meta_path.insert(0, _SpecFolderFinder())
+    return folder
+
+
+class _SpecFolderFinder(importlib.abc.MetaPathFinder):
+    """Finds ``pifuzz_spec_<h>[.a.b]`` in the spec folder it stands for, and nothing else:
+    the package itself (no code), then each module by the folder's rules."""
+
+    def find_spec(self, fullname: str, path: Any = None, target: Any = None) -> Any:
+        if not fullname.startswith(SPEC_PACKAGE_PREFIX):
+            return None
+        package, _, rest = fullname.partition(".")
+        folder = _FOLDERS.get(package)
+        if folder is None:
+            return None
+        if not rest:
+            spec = importlib.machinery.ModuleSpec(fullname, None, is_package=True)
+            spec.submodule_search_locations = [folder.root]
+            return spec
+        found = folder.locate(rest)
+        if found is None:
+            return None
+        where, is_package = found
+        if os.path.isdir(where):  # a folder of modules without an __init__.py
+            spec = importlib.machinery.ModuleSpec(fullname, None, is_package=True)
+            spec.submodule_search_locations = [where]
+            return spec
+        digest, data = folder.bytes_of(where)
+        loader = _VerifiedSourceLoader(os.path.realpath(where), data, is_package,
+                                       folder=folder, sha256=digest)
+        return importlib.util.spec_from_file_location(
+            fullname, where, loader=loader,
+            submodule_search_locations=[os.path.dirname(where)] if is_package else None)
+
+
+def spec_files(spec_root: str | None) -> list[dict[str, str]]:
+    """``[{file, sha256}]`` of every file this process executed from beside the spec in
+    ``spec_root``: what ``campaign.json`` records so that a replay checks them all."""
+    if spec_root is None:
+        return []
+    folder = _FOLDERS.get(_spec_package(os.path.realpath(spec_root)))
+    if folder is None:
+        return []
+    return [{"file": f, "sha256": s} for f, s in sorted(folder.loaded.items())]
+
+
+def loaded_spec_files() -> tuple[tuple[str, str], ...]:
+    """(file, sha256) of every file executed from beside any spec in this process, for
+    worker processes to pin."""
+    return tuple(sorted((f, s) for folder in _FOLDERS.values() for f, s in folder.loaded.items()))
+
+
+def _folder_import(folder: SpecFolder) -> Any:
+    """``__import__`` for code beside a spec: ``import helpers`` or ``from my_env.schema
+    import SCHEMA`` of a module that lies in the spec's folder imports it from there (as
+    running the file as a script with its folder on the path would), everything else as
+    usual. So code written for ``PYTHONPATH=<spec folder>`` runs without it."""
+    import builtins
+
+    plain = builtins.__import__
+
+    def folder_import(name: str, globals: Any = None, locals: Any = None,
+                      fromlist: Any = (), level: int = 0) -> Any:
+        top = name.partition(".")[0]
+        if level != 0 or not top.isidentifier() or folder.locate(top) is None:
+            return plain(name, globals, locals, fromlist, level)
+        module = plain(f"{folder.package}.{name}", globals, locals, fromlist, 0)
+        return module if fromlist else sys.modules[f"{folder.package}.{top}"]
+
+    return folder_import
+
 
 def import_resolved(resolved: Resolved) -> ModuleType:
     """Import what `resolve` allowed. Errors raised by the module itself propagate
@@ -554,6 +785,21 @@ def import_resolved(resolved: Resolved) -> ModuleType:
     if resolved.data is None:
         return importlib.import_module(resolved.module)
     assert resolved.file is not None and resolved.sha256 is not None
+    if resolved.rule == "spec-local" and resolved.module.startswith(SPEC_PACKAGE_PREFIX):
+        assert resolved.gate is not None
+        folder = _open_folder(resolved.gate)
+        real = os.path.realpath(resolved.file)
+        folder.verified.setdefault(real, (resolved.sha256, resolved.data))
+        if folder.verified[real][0] != resolved.sha256:  # read again since: a new file
+            folder.verified[real] = (resolved.sha256, resolved.data)
+            _LOADED.pop(real, None)
+            sys.modules.pop(resolved.module, None)
+        cached = _LOADED.get(real)
+        if cached is not None and cached[0] == resolved.sha256:
+            return cached[1]
+        module = importlib.import_module(resolved.module)
+        _LOADED[real] = (resolved.sha256, module)
+        return module
     cached = _LOADED.get(resolved.file)
     if cached is not None and cached[0] == resolved.sha256:
         return cached[1]

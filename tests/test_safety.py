@@ -32,7 +32,9 @@ IMPORT_PRIMITIVES = {"spec_from_file_location", "find_spec", "module_from_spec",
                      "load_module"}
 """Other ways to run a module's code (by the called attribute's name): only the trust gate
 may use them. (``PathFinder.find_spec`` only reads folders, so it may be used anywhere.)"""
-GATE = ("pifuzz_dsl/trust.py", {"import_resolved", "_module_file", "get_code"})
+GATE = ("pifuzz_dsl/trust.py", {"import_resolved", "_module_file", "get_code",
+                                 "exec_module", "find_spec"})
+"""The trust gate's functions, its verified loader's and its spec-folder finder's."""
 TRUSTED_LOAD = ("pifuzz_dsl/policies/sb3_zip.py", "_load_trusted")  # only with --trust-pickle
 
 

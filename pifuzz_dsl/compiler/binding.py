@@ -29,7 +29,6 @@ from __future__ import annotations
 import ast
 import difflib
 import importlib.machinery
-import importlib.util
 import os
 import re
 import sys
@@ -425,8 +424,10 @@ def _absent(module: str) -> bool:
     if module in sys.modules:
         return False
     parts = module.split(".")
+    if parts[0] in sys.builtin_module_names:  # compiled in: it has no submodules
+        return len(parts) > 1
     try:
-        spec = importlib.util.find_spec(parts[0])  # a top-level name: nothing is imported
+        spec = importlib.machinery.PathFinder.find_spec(parts[0])  # reads folders only
     except (ImportError, ValueError):
         return False
     if spec is None:

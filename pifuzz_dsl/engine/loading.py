@@ -115,13 +115,9 @@ def spec_trust(
         source = ir.get("source")
         recorded = source.get("file") if isinstance(source, dict) else None
         if isinstance(recorded, str) and recorded:
-            candidate = Path(recorded)
-            try:
-                data = read_input_file(candidate, what="spec", max_bytes=MAX_SPEC_BYTES)
-            except InputFileError:
-                data = None
-            if data is not None and trust.sha256_of(data) == ir.get("spec_sha256"):
-                spec_file = candidate.resolve()
+            found = _source_spec(recorded, path, ir.get("spec_sha256"))
+            if found is not None:
+                spec_file = found
     return trust.Trust(
         origin="spec",
         named_by=str(path),
@@ -131,6 +127,29 @@ def spec_trust(
         policy_prefixes=tuple(policy_prefixes),
         flags=flags,
     )
+
+
+def _source_spec(recorded: str, ir_path: Path, sha256: Any) -> Path | None:
+    """The spec an IR was compiled from: its recorded name (relative to the folder the
+    compile ran in) tried against the current folder, the IR's folder and each folder above
+    it; the first file with the recorded sha256 (an IR in ``build/`` finds ``../x.relax``,
+    one compiled elsewhere finds its spec from any folder)."""
+    if not isinstance(sha256, str):
+        return None
+    rel = Path(recorded)
+    if rel.is_absolute():
+        candidates = [rel]
+    else:
+        base = ir_path.resolve().parent
+        candidates = [Path.cwd() / rel, base / rel] + [p / rel for p in base.parents]
+    for candidate in candidates:
+        try:
+            data = read_input_file(candidate, what="spec", max_bytes=MAX_SPEC_BYTES)
+        except InputFileError:
+            continue
+        if trust.sha256_of(data) == sha256:
+            return candidate.resolve()
+    return None
 
 
 def campaign_trust(
@@ -152,6 +171,11 @@ def campaign_trust(
     else:
         spec_file = None
     recorded: list[tuple[str, str]] = []
+    files: list[tuple[str, str]] = []
+    for entry in rec.get("spec_files") or []:  # absent in a campaign before they were kept
+        if isinstance(entry, dict) and isinstance(entry.get("file"), str) \
+                and isinstance(entry.get("sha256"), str):
+            files.append((entry["file"], entry["sha256"]))
     adapter = rec.get("adapter")
     if isinstance(adapter, dict) and isinstance(adapter.get("target"), str) \
             and isinstance(adapter.get("sha256"), str):
@@ -165,6 +189,7 @@ def campaign_trust(
         adapter_prefixes=tuple(p for p in adapter_prefixes if p not in DEFAULT_ALLOWED_PREFIXES),
         policy_prefixes=tuple(policy_prefixes),
         recorded=tuple(recorded),
+        recorded_files=tuple(files),
         flags=flags,
     )
 
@@ -314,14 +339,16 @@ def spec_policy(loaded: LoadedSpec) -> tuple[str, trust.Trust] | None:
         return named, replace(gate, named_by=_decl_site(Path(loaded.source), "policy")
                               if Path(loaded.source).suffix == ".relax" else
                               f"{loaded.source} (field `policy`)")
+    from pifuzz_dsl.compiler.binding import find_policy_file
+
     candidate = Path(named)
-    if not candidate.is_absolute() and not candidate.exists():
-        beside = spec_file.parent / candidate
-        if beside.exists():
-            return str(beside), trust.Trust()
-        beside = Path(loaded.source).resolve().parent / candidate
-        if beside.exists():
-            return str(beside), trust.Trust()
+    if not candidate.is_absolute():
+        # Beside the spec first, then the current folder, then the folders above the
+        # spec's (lint's RLX216 looks in the same places), then beside the IR.
+        found = find_policy_file(named, spec_file.parent) or find_policy_file(
+            named, Path(loaded.source).resolve().parent)
+        if found is not None:
+            return str(found), trust.Trust()
     return str(candidate), trust.Trust()
 
 
@@ -342,6 +369,11 @@ def trust_record(loaded: LoadedSpec, adapter: trust.Resolved | None) -> dict[str
         out["adapter"] = adapter.record()
         if adapter.sha256 is None and adapter.rule in ("allowed", "named"):
             out["adapter"]["sha256"] = _module_sha(adapter.module)
+    # Every file the adapter and the policy ran from beside the spec (the named ones and
+    # what they import from there), so that a replay checks each before it runs.
+    files = trust.spec_files(gate.spec_root if gate else None)
+    if files:
+        out["spec_files"] = files
     return out
 
 
@@ -471,6 +503,13 @@ class SpecContextFactory:
     policy_gate: trust.Trust | None = None
     policy_sha256: str | None = None
     pinned: tuple[tuple[str, str], ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        # In the parent: the files beside the spec that the adapter and the policy
+        # imported there are pinned too (a worker runs the very bytes). Not run again when
+        # a worker unpickles the factory.
+        extra = tuple(p for p in trust.loaded_spec_files() if p not in self.pinned)
+        object.__setattr__(self, "pinned", self.pinned + extra)
 
     def build(self) -> tuple[Any, EnvAdapter]:
         from pifuzz_dsl.compiler import runtime
