@@ -84,6 +84,26 @@ def _table(report: ContractReport, title: str) -> Table:
     return table
 
 
+@dataclass(frozen=True)
+class SpecAdapterFactory:
+    """Builds the spec's adapter again, here or in a spawned process (plain data: the
+    target, its keyword arguments, the trust context it was allowed by and the spec's
+    horizon), for the ``fresh-adapter`` and ``fresh-process`` checks."""
+
+    target: str
+    kwargs: dict[str, Any] | None
+    gate: Any
+    horizon: int | None
+
+    def __call__(self) -> Any:
+        from pifuzz_dsl.engine.loading import load_adapter
+
+        adapter, _ = load_adapter(self.target, self.kwargs, self.gate)
+        if self.horizon:
+            set_horizon(adapter, self.horizon)  # the spec's horizon, as `fuzz` runs it
+        return adapter
+
+
 @dataclass
 class CheckTarget:
     """What `check-adapter` checks: the adapter a spec names, a way to build another like
@@ -103,7 +123,7 @@ def load_target(spec: Path, *, policy: str | None = None, no_policy: bool = Fals
     them; a `LoadError` or `PolicyLoadError` for anything that cannot be. The spec's own
     policy is loaded unless ``no_policy`` (or ``policy`` names another)."""
     from pifuzz_dsl import trust
-    from pifuzz_dsl.engine.loading import LoadError, load_adapter, load_spec_or_ir, spec_policy
+    from pifuzz_dsl.engine.loading import LoadError, load_spec_or_ir, spec_policy
     from pifuzz_dsl.policies import load_policy
 
     loaded = load_spec_or_ir(spec, allowed, policy_prefixes=policy_allowed)
@@ -111,12 +131,7 @@ def load_target(spec: Path, *, policy: str | None = None, no_policy: bool = Fals
     gate = loaded.gate or trust.trust_of(allowed)
     horizon = int(compiled.settings.max_steps) if compiled.settings.max_steps else None
 
-    def build() -> Any:
-        adapter, _ = load_adapter(compiled.adapter, compiled.adapter_kwargs, gate)
-        if horizon:
-            set_horizon(adapter, horizon)  # the spec's horizon, as `fuzz` runs it
-        return adapter
-
+    build = SpecAdapterFactory(str(compiled.adapter), compiled.adapter_kwargs, gate, horizon)
     try:
         adapter = build()
     except LoadError as err:

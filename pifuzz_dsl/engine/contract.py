@@ -24,6 +24,8 @@ import copy
 import hashlib
 import json
 import math
+import multiprocessing
+import pickle
 import random
 import time
 from collections import Counter
@@ -74,6 +76,8 @@ CHECKS: dict[str, str] = {
     "the same JSON and the same runs",
     "fresh-adapter": "a state read from JSON by a new adapter instance runs exactly as in "
     "the adapter that made it",
+    "fresh-process": "the same in a new process (spawned): what decides a run is the "
+    "state and seed, not hash() or a module-level cache (runs there use the stand-in policy)",
     "view-schema": "to_view gives a view that fits the schema, and a fresh one (changing it "
     "does not change the state)",
     "view-round-trip": "from_view of a state's unchanged view gives that state back",
@@ -238,19 +242,25 @@ def trace(adapter: EnvAdapter, act: ActFn, state: State, seed: int,
     return Trace(outcome, tuple(observations), tuple(rewards), tuple(actions))
 
 
-def observation_keyed_policy(space: gym.Space) -> ActFn:
+@dataclass(frozen=True)
+class ObservationKeyedPolicy:
     """A stand-in policy: each observation's action drawn from a generator seeded by the
-    observation's bytes. Deterministic and batch-independent, as a contract check needs."""
+    observation's bytes. Deterministic and batch-independent, as a contract check needs;
+    a plain object, so that it can be sent to another process."""
 
-    def act(obs: np.ndarray) -> np.ndarray:
+    space: gym.Space
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
         out = []
         for row in np.asarray(obs):
             digest = hashlib.sha256(np.ascontiguousarray(row).tobytes()).digest()
             rng = np.random.default_rng(int.from_bytes(digest[:8], "little"))
-            out.append(sample_action(space, rng))
+            out.append(sample_action(self.space, rng))
         return np.asarray(out)
 
-    return act
+
+def observation_keyed_policy(space: gym.Space) -> ActFn:
+    return ObservationKeyedPolicy(space)
 
 
 def _json_text(adapter: EnvAdapter, state: State) -> str:
@@ -459,6 +469,48 @@ def _check_fresh(ctx: _Context) -> str:
     finally:
         fresh.close()
     return f"{len(states)} states run identically in a new adapter instance"
+
+
+def _runs_in_child(factory: Callable[[], EnvAdapter], horizon: int,
+                   states: list[str], seeds: list[int]) -> list[Trace]:
+    """In a new process: a new adapter from ``factory`` runs the JSON states."""
+    adapter = factory()
+    set_horizon(adapter, horizon)
+    act = ObservationKeyedPolicy(adapter.action_space)
+    try:
+        return [trace(adapter, act, adapter.state_from_json(json.loads(text)), r)
+                for text, r in zip(states, seeds, strict=True)]
+    finally:
+        adapter.close()
+
+
+def _check_fresh_process(ctx: _Context) -> str:
+    states = ctx.need_states()
+    if ctx.factory is None:
+        raise _Skip("no way to build a second adapter was given")
+    try:
+        pickle.dumps(ctx.factory)
+    except Exception as err:
+        raise _Skip(f"the adapter factory cannot be sent to another process ({err})") from None
+    texts = [_json_text(ctx.adapter, s) for s in states]
+    seeds = [ctx.run_seeds(k)[0] for k in range(len(states))]
+    act = ObservationKeyedPolicy(ctx.adapter.action_space)
+    here = [trace(ctx.adapter, act, s, r) if ctx.policy is not None else ctx.reference(k, r)
+            for k, (s, r) in enumerate(zip(states, seeds, strict=True))]
+    pool = multiprocessing.get_context("spawn").Pool(1)
+    try:
+        there = pool.apply_async(_runs_in_child,
+                                 (ctx.factory, ctx.horizon, texts, seeds)).get()
+    finally:
+        pool.terminate()
+        pool.join()
+    for k, (a, b) in enumerate(zip(here, there, strict=True)):
+        why = a.first_difference(b)
+        if why:
+            raise _Fail(f"{ctx.labels[k]}, seed {seeds[k]}: the state read from JSON in a new "
+                        f"process runs differently ({why}); process-wide state (hash(), a "
+                        "module-level cache or generator) must not decide a run")
+    return f"{len(states)} states run identically in a new process"
 
 
 def _variables(ctx: _Context) -> dict[str, Any]:
@@ -944,6 +996,7 @@ _RUNNERS: dict[str, Callable[[_Context], str]] = {
     "restore": _check_restore,
     "json-round-trip": _check_json,
     "fresh-adapter": _check_fresh,
+    "fresh-process": _check_fresh_process,
     "view-schema": _check_view_schema,
     "view-round-trip": _check_view_round_trip,
     "view-acceptance": _check_view_acceptance,
@@ -1040,6 +1093,7 @@ __all__ = [
     "CheckResult",
     "ContractBudget",
     "ContractReport",
+    "ObservationKeyedPolicy",
     "Trace",
     "check_adapter",
     "observation_keyed_policy",

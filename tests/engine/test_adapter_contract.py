@@ -47,10 +47,16 @@ from tests.fixtures.toy_domain import GreedyToyPolicy, ToyAdapter
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = sorted((ROOT / "specs").glob("*.relax")) + sorted((ROOT / "examples").glob("*/*.relax"))
 
-ALWAYS = ("random-init", "restore", "json-round-trip", "fresh-adapter", "view-schema",
+ALWAYS = ("random-init", "restore", "json-round-trip", "fresh-adapter", "fresh-process",
+          "view-schema",
           "view-round-trip", "view-acceptance", "view-rejection", "state-vector",
           "observation-space", "action-space")
 """Checks every adapter takes part in: none of them may be skipped."""
+
+
+IN_PROCESS = ("fresh-process",)
+"""Skipped for the fixture adapters but where it is the point (a spawned process costs a
+second): the shipped adapters and the process tests below run it."""
 
 
 def failures(report: Any) -> str:
@@ -105,7 +111,8 @@ GOOD = [
 @given(seed=st.integers(0, 2**31 - 1))
 def test_good_fixture_adapters_pass_under_any_seed(cls: type, policy: type, seed: int) -> None:
     """No false alarms: a correct adapter passes whatever the checks' seed."""
-    report = check_adapter(cls(), factory=cls, policy=policy(), budget=QUICK, seed=seed)
+    report = check_adapter(cls(), factory=cls, policy=policy(), budget=QUICK, seed=seed,
+                           skip=IN_PROCESS)
     assert report.ok, failures(report)
 
 
@@ -132,14 +139,26 @@ BROKEN = [
 def test_a_broken_adapter_fails_exactly_its_check(cls: type, expected: set[str], check: str,
                                                   phrase: str, seed: int) -> None:
     policy = broken.DriftPolicy() if "Drift" in cls.__name__ else GreedyToyPolicy()
-    report = check_adapter(cls(), factory=cls, policy=policy, budget=QUICK, seed=seed)
+    report = check_adapter(cls(), factory=cls, policy=policy, budget=QUICK, seed=seed,
+                           skip=IN_PROCESS)
     assert set(report.failed) == expected, failures(report)
     assert phrase in report.result(check).reason
 
 
+@pytest.mark.parametrize(("cls", "expected"), [(ToyAdapter, []),
+                                               (broken.HashSeedToyAdapter, ["fresh-process"])])
+def test_runs_must_not_depend_on_the_process(cls: type, expected: list[str],
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("PYTHONHASHSEED", raising=False)  # every process salts hash() anew
+    report = check_adapter(cls(), factory=cls, policy=GreedyToyPolicy(), budget=QUICK)
+    assert report.failed == expected, failures(report)
+    if expected:
+        assert "new process runs differently" in report.result("fresh-process").reason
+
+
 def test_what_an_adapter_raises_fails_checks_and_never_escapes() -> None:
     report = check_adapter(FaultyToyAdapter(raise_rate=0.3, fault_seed=4),
-                           policy=GreedyToyPolicy(), budget=QUICK)
+                           policy=GreedyToyPolicy(), budget=QUICK, skip=IN_PROCESS)
     assert len(report.results) == len(CHECKS)
     assert report.failed
     assert all("InjectedFault" in report.result(name).reason for name in report.failed)
@@ -158,7 +177,8 @@ def test_a_hanging_adapter_fails_by_the_time_limit() -> None:
 def test_results_do_not_depend_on_the_run() -> None:
     """Same adapter, same seed: the same results, reasons and counts included."""
     def results(cls: type) -> list[tuple[str, str, str]]:
-        report = check_adapter(cls(), factory=cls, policy=broken.DriftPolicy(), seed=7)
+        report = check_adapter(cls(), factory=cls, policy=broken.DriftPolicy(), seed=7,
+                               skip=IN_PROCESS)
         return [(r.name, r.status, r.reason) for r in report.results]
 
     assert results(broken.UnkeyedDriftAdapter) == results(broken.UnkeyedDriftAdapter)
@@ -168,10 +188,10 @@ def test_results_do_not_depend_on_the_run() -> None:
 def test_the_adapter_is_left_as_it_was() -> None:
     adapter = ToyAdapter()
     adapter.max_steps = 17
-    check_adapter(adapter, budget=replace(QUICK, horizon=5))
+    check_adapter(adapter, budget=replace(QUICK, horizon=5), skip=IN_PROCESS)
     assert adapter.max_steps == 17
     fresh = ToyAdapter()
-    check_adapter(fresh, budget=replace(QUICK, horizon=5))
+    check_adapter(fresh, budget=replace(QUICK, horizon=5), skip=IN_PROCESS)
     assert "max_steps" not in vars(fresh) and fresh.max_steps == ToyAdapter.max_steps
 
 
