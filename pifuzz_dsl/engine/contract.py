@@ -71,7 +71,8 @@ CHECKS: dict[str, str] = {
     "generator seed gives the same state, whatever the global random state",
     "restore": "set_state + set_seed fix the run: the same state and seed give identical "
     "runs (observations, rewards, actions, outcome), also after other runs in between; "
-    "get_state right after set_state gives the state back",
+    "get_state right after set_state gives the state back, and set_state(get_state()) "
+    "halfway through a run shows what the run showed there",
     "json-round-trip": "state_to_json is JSON, and state_from_json of it gives a state with "
     "the same JSON and the same runs",
     "fresh-adapter": "a state read from JSON by a new adapter instance runs exactly as in "
@@ -83,7 +84,8 @@ CHECKS: dict[str, str] = {
     "view-round-trip": "from_view of a state's unchanged view gives that state back",
     "view-acceptance": "every view the schema admits (values at random and at their bounds, "
     "sets of every size 0..capacity, whole views drawn from the schema) is realised or "
-    "refused with CandidateRejected, never another exception, and realised ones run",
+    "refused with CandidateRejected, never another exception; realised states fit the "
+    "schema, round-trip through JSON and run",
     "view-rejection": "a view outside the schema (a number past its bound or not finite, a "
     "set over capacity, a read-only value changed) is refused with CandidateRejected",
     "helpers": "every helper the schema declares is implemented, and on the test states' "
@@ -420,6 +422,7 @@ def _check_restore(ctx: _Context) -> str:
             raise _Fail(f"{ctx.labels[k]}, seed {r}: the same state and seed, run again right "
                         f"away, gave another run ({why})")
         trace(ctx.adapter, ctx.act, states[(k + 1) % len(states)], seeds[0] + 1)
+        _check_resume(ctx, k, seeds[0])
         for r in reversed(seeds):
             why = ctx.reference(k, r).first_difference(trace(ctx.adapter, ctx.act, state, r))
             if why:
@@ -427,6 +430,25 @@ def _check_restore(ctx: _Context) -> str:
                             f"after other runs, gave another run ({why})")
             pairs += 1
     return f"{pairs} (state, seed) pairs ran bit-identically twice"
+
+
+def _check_resume(ctx: _Context, k: int, seed: int) -> None:
+    """Halfway through the run of state ``k``, ``set_state(get_state())`` must show the
+    observation the run showed there (the fuzzer keeps states reached by walks so)."""
+    ref = ctx.reference(k, seed)
+    middle = len(ref.actions) // 2
+    if not middle:
+        return
+    adapter = ctx.adapter
+    adapter.set_state(ctx.states[k])
+    adapter.set_seed(seed)
+    for action in ref.actions[:middle]:
+        adapter.step(np.asarray(action, dtype=adapter.action_space.dtype)
+                     if isinstance(action, list) else action)
+    adapter.set_state(adapter.get_state())
+    if _digest(adapter.observe()) != ref.observations[middle]:
+        raise _Fail(f"{ctx.labels[k]}, seed {seed}: set_state(get_state()) after {middle} steps "
+                    "shows another observation than the run did there")
 
 
 def _round_trip(ctx: _Context, adapter: EnvAdapter, state: State, label: str) -> tuple[str, State]:
@@ -592,13 +614,19 @@ def _check_view_acceptance(ctx: _Context) -> str:
             if why:
                 raise _Fail(f"{ctx.labels[k]}, {edit.what}: the realised state's view "
                             f"breaks the schema: {why}")
+            _, back = _round_trip(ctx, ctx.adapter, candidate, f"{ctx.labels[k]}, {edit.what}")
             if ran < 2 * len(states):
+                r = ctx.run_seeds(k)[0]
                 try:
-                    trace(ctx.adapter, ctx.act, candidate, ctx.run_seeds(k)[0], PROBE_STEPS)
+                    probe = trace(ctx.adapter, ctx.act, candidate, r, PROBE_STEPS)
                 except Exception as err:
                     raise _Fail(f"{ctx.labels[k]}, {edit.what}: from_view accepted the view "
                                 f"but its state cannot run: {type(err).__name__}: {err}") \
                         from None
+                why = probe.first_difference(trace(ctx.adapter, ctx.act, back, r, PROBE_STEPS))
+                if why:
+                    raise _Fail(f"{ctx.labels[k]}, {edit.what}: the realised state read back "
+                                f"from JSON runs differently ({why})")
                 ran += 1
         if _json_text(ctx.adapter, state) != base_json or ctx.adapter.to_view(state) != base:
             raise _Fail(f"{ctx.labels[k]}: from_view changed the state it was given")

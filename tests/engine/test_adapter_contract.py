@@ -117,7 +117,7 @@ def test_good_fixture_adapters_pass_under_any_seed(cls: type, policy: type, seed
 
 
 BROKEN = [
-    (broken.StreamReuseToyAdapter, {"restore", "json-round-trip"}, "restore",
+    (broken.StreamReuseToyAdapter, {"restore", "json-round-trip", "view-acceptance"}, "restore",
      "run again right away"),
     (broken.KeyErrorViewToyAdapter, {"view-acceptance"}, "view-acceptance", "KeyError"),
     (broken.UncheckedViewToyAdapter, {"view-rejection"}, "view-rejection",

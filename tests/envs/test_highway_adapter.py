@@ -1,12 +1,11 @@
-"""HighwayAdapter: views, JSON, observation == state, outcomes, batched == serial, processes."""
+"""HighwayAdapter: views and slots, JSON validation, observation == state, outcomes, the
+batched path's policy calls. The protocol's rules (exact restore, JSON and view round
+trips, batched == one at a time, fresh processes) are checked on every adapter by the
+contract suite, tests/engine/test_adapter_contract.py."""
 
 from __future__ import annotations
 
 import itertools
-import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,16 +22,8 @@ from envs.highway.observation import (
     WINDOW,
     observe,
 )
-from pifuzz_dsl.engine.adapter import (
-    BatchedRollouts,
-    CandidateRejected,
-    EnvAdapter,
-    ExhaustiveSearch,
-    Outcome,
-)
+from pifuzz_dsl.engine.adapter import CandidateRejected, Outcome
 from tests.envs.highway_fixtures import fixture_names, load, walked_states
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 class LookAheadPolicy:
@@ -53,25 +44,6 @@ class LookAheadPolicy:
         act = np.where(blocked, change, Action.SPEED_UP)
         odd = (obs @ self.noise.astype(np.float32)).astype(np.int64) % 7 == 0
         return np.where(odd, Action.KEEP, act)
-
-
-class LinearPolicy:
-    """A deterministic batched policy of the observation only (argmax of a fixed linear map)."""
-
-    def __init__(self, seed: int) -> None:
-        self.w = np.random.default_rng(seed).normal(size=(OBS_SIZE, 5))
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return np.argmax(obs.astype(np.float64) @ self.w, axis=1)
-
-
-def test_implements_the_protocol() -> None:
-    ad = HighwayAdapter()
-    assert isinstance(ad, EnvAdapter)
-    assert isinstance(ad, BatchedRollouts)
-    assert isinstance(ad, ExhaustiveSearch)
-    assert set(ad.helpers()) == set(ad.schema.helpers)
-    assert ad.gamma == 0.95
 
 
 def test_observation_equals_the_state() -> None:
@@ -111,11 +83,9 @@ def test_diversity_vector_measures_gaps_in_cells() -> None:
     assert ad.state_vector(empty).tolist() == [0, c, 2, AHEAD, BEHIND, AHEAD, BEHIND]
 
 
-def test_json_round_trip_is_exact_and_validated() -> None:
+def test_json_is_validated() -> None:
+    """(The exact round trip is the contract suite's, tests/engine/test_adapter_contract.py.)"""
     ad = HighwayAdapter()
-    for s in walked_states(100, seed=2):
-        text = json.dumps(ad.state_to_json(s))
-        assert ad.state_from_json(json.loads(text)) == s
     bad = ad.state_to_json(load("waiting_cars"))
     bad["cell"][0] = 150
     with pytest.raises(ValueError, match="slot 0"):
@@ -124,11 +94,10 @@ def test_json_round_trip_is_exact_and_validated() -> None:
         ad.state_from_json({**ad.state_to_json(load("empty_road")), "ego": [1, 20]})
 
 
-def test_view_round_trip_and_slots() -> None:
+def test_view_slots() -> None:
     ad = HighwayAdapter()
     s = load("waiting_cars")
     view = ad.to_view(s)
-    assert ad.from_view(s, view) == s
     assert all(set(c) == {"lane", "cell", "speed", "_slot"} for c in view["cars"])
     waiting = [j for j in range(MAX_CARS) if s.status[j] == WAITING]
     # remove one car: its slot becomes EMPTY, everything else (waiting cars, t) is kept
@@ -193,7 +162,8 @@ def test_outcomes_are_distinct() -> None:
 
 
 @pytest.mark.parametrize("max_steps", [50, 7])
-def test_rollout_batch_equals_serial(max_steps: int) -> None:
+def test_rollout_batch_calls_the_policy_once_per_step_for_the_live_runs(max_steps: int) -> None:
+    """(That its runs are the one-at-a-time runs is the contract suite's.)"""
     ad = HighwayAdapter(max_steps=max_steps)
     states = walked_states(150, seed=4) + [load(n) for n in fixture_names()]
     seeds = [int(x) for x in np.random.default_rng(9).integers(0, 2**63, size=len(states))]
@@ -207,40 +177,11 @@ def test_rollout_batch_equals_serial(max_steps: int) -> None:
     batched = ad.rollout_batch(states, seeds, act)
     assert len(calls) <= max_steps and calls[0] == len(states)
     assert all(a >= b for a, b in itertools.pairwise(calls))  # finished runs dropped
-    serial = [ad.rollout(s, r, policy) for s, r in zip(states, seeds, strict=True)]
-    assert batched == serial
-    kinds = {r.outcome for r in serial}
+    kinds = {r.outcome for r in batched}
     if max_steps == 50:
         assert kinds == {Outcome.FAILURE, Outcome.SUCCESS}
     else:
         assert Outcome.TRUNCATED in kinds
-
-
-_CHILD = """
-import json, sys
-import numpy as np
-from envs.highway.adapter import HighwayAdapter
-ad = HighwayAdapter()
-data = json.load(sys.stdin)
-w = np.asarray(data["w"])
-runs = ad.rollout_batch([ad.state_from_json(s) for s in data["states"]], data["seeds"],
-                        lambda o: np.argmax(o.astype(np.float64) @ w, axis=1))
-print(json.dumps([[r.outcome.value, r.steps, r.actions, r.discounted_return] for r in runs]))
-"""
-
-
-def test_identical_runs_in_a_fresh_process() -> None:
-    ad = HighwayAdapter()
-    states = [load("waiting_cars"), *walked_states(30, seed=5)]
-    seeds = [3, *range(100, 130)]
-    policy = LinearPolicy(seed=1)
-    here = [[r.outcome.value, r.steps, r.actions, r.discounted_return]
-            for r in (ad.rollout(s, r, policy) for s, r in zip(states, seeds, strict=True))]
-    payload = json.dumps({"states": [ad.state_to_json(s) for s in states], "seeds": seeds,
-                          "w": policy.w.tolist()})
-    out = subprocess.run([sys.executable, "-c", _CHILD], input=payload, capture_output=True,
-                         text=True, check=True, cwd=ROOT)
-    assert json.loads(out.stdout) == here
 
 
 def test_render_draws_agent_and_cars() -> None:
