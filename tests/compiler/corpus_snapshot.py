@@ -2,12 +2,16 @@
 
 The checker was split into phases (``types_check``, ``infer``, ``proof``, ``emit``) with
 the promise that no diagnostic and no IR byte changes. This module records, for every
-``.relax`` file under ``specs/`` and ``tests/fixtures/`` (valid and broken alike), the
-diagnostics in the order the phases emitted them (not sorted: order is behaviour too) and
-the sha256 of the canonical IR JSON. ``test_corpus_snapshot.py`` compares it with the
-stored snapshot in ``tests/fixtures/compiler_snapshot/corpus.json``.
+``.relax`` file of the compiler's fixture corpus ``tests/fixtures/specs/`` (valid, broken,
+fixed, unsound, dynamic, phases), the diagnostics in the order the phases emitted them
+(not sorted: order is behaviour too) and the sha256 of the canonical IR JSON. (The shipped
+``specs/`` change with their domains, so they are left out; the split itself was checked
+on them too, and on generated specs, before it was committed.)
+``test_corpus_snapshot.py`` compares it with the stored snapshot in
+``tests/fixtures/compiler_snapshot/corpus.json``.
 
-A deliberate change to a message or to the IR updates the snapshot::
+A deliberate change to a message or to the IR (or to the schema of an adapter a fixture
+binds, which the IR embeds) updates the snapshot::
 
     .venv/bin/python -m tests.compiler.corpus_snapshot --write
 
@@ -28,7 +32,7 @@ from pifuzz_dsl.compiler.compile import CompileResult, canonical_json, compile_p
 
 ROOT = Path(__file__).resolve().parents[2]
 SNAPSHOT = ROOT / "tests" / "fixtures" / "compiler_snapshot" / "corpus.json"
-CORPUS_DIRS = ("specs", "tests/fixtures")
+CORPUS_DIRS = ("tests/fixtures/specs",)
 
 
 def corpus_files() -> list[Path]:
