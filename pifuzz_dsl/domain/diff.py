@@ -239,6 +239,7 @@ class _Differ:
         added: list[View] = []
         changed: list[ElementChange] = []
         kept: set[Any] = set()
+        ro = ro or t.element.readonly
         for i, e in enumerate(new):
             if key not in e:
                 added.append(copy.deepcopy(e))
