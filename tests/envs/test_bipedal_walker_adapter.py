@@ -1,10 +1,12 @@
-"""BipedalWalker adapter: exact restore, terrain edits, rejections, JSON, outcomes."""
+"""BipedalWalker adapter: recorded replays, gymnasium bit for bit, terrain edits,
+rejections, outcomes, batch-independent policy calls. The protocol's rules (exact
+restore, resuming from get_state, JSON and view round trips, batched == one at a time,
+fresh processes) are checked on every adapter by the contract suite,
+tests/engine/test_adapter_contract.py."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -35,21 +37,6 @@ def load(adapter: BipedalWalkerAdapter, name: str) -> WalkerState:
     return adapter.state_from_json(FIXTURES[name]["state"])
 
 
-def scripted_run(adapter: BipedalWalkerAdapter, state: WalkerState, seed: int, steps: int):
-    """A fixed, state-dependent controller (a function of the observation only)."""
-    adapter.set_state(state)
-    adapter.set_seed(seed)
-    observations, rewards, outcome = [adapter.observe()], [], None
-    while outcome is None and len(rewards) < steps:
-        obs = adapter.observe()
-        action = np.tanh(np.array([obs[4] - obs[9], obs[6], obs[9] - obs[4], obs[11]]))
-        result = adapter.step(action.astype(np.float32))
-        observations.append(result.observation)
-        rewards.append(result.reward)
-        outcome = result.outcome
-    return np.array(observations), rewards, outcome
-
-
 @pytest.mark.parametrize("name", sorted(FIXTURES))
 def test_replay_matches_recorded_observation(adapter: BipedalWalkerAdapter, name: str) -> None:
     state = load(adapter, name)
@@ -69,41 +56,6 @@ def test_unmodified_replay_is_gymnasium_bit_for_bit() -> None:
     for _ in range(100):
         action = rng.uniform(-1, 1, 4).astype(np.float32)
         assert np.array_equal(ours.step(action)[0], theirs.step(action)[0])
-
-
-def test_same_state_and_seed_give_identical_runs(adapter: BipedalWalkerAdapter) -> None:
-    state = load(adapter, "walking")
-    obs_a, rew_a, out_a = scripted_run(adapter, state, seed=1, steps=150)
-    obs_b, rew_b, out_b = scripted_run(adapter, state, seed=1, steps=150)
-    assert np.array_equal(obs_a, obs_b)
-    assert rew_a == rew_b
-    assert out_a is out_b
-
-
-def test_get_state_resumes_the_same_run(adapter: BipedalWalkerAdapter) -> None:
-    start = load(adapter, "walking")
-    full, _, _ = scripted_run(adapter, start, seed=2, steps=60)
-    scripted_run(adapter, start, seed=2, steps=20)
-    middle = adapter.get_state()
-    assert len(middle.actions) == len(start.actions) + 20
-    adapter.set_state(middle)
-    assert np.array_equal(adapter.observe(), full[20])
-
-
-def test_restore_is_identical_in_a_fresh_process(adapter: BipedalWalkerAdapter) -> None:
-    state = load(adapter, "walking")
-    obs, _, _ = scripted_run(adapter, state, seed=3, steps=30)
-    recipe = json.dumps(adapter.state_to_json(adapter.get_state()))
-    code = (
-        "import json,sys\n"
-        "from envs.bipedal_walker.adapter import BipedalWalkerAdapter\n"
-        "a = BipedalWalkerAdapter(); s = a.state_from_json(json.loads(sys.argv[1]))\n"
-        "a.set_state(s); print(json.dumps(a.observe().tolist()))\n"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code, recipe], capture_output=True, text=True, check=True
-    )
-    assert json.loads(out.stdout) == obs[-1].tolist()
 
 
 def test_view_matches_schema_and_state(adapter: BipedalWalkerAdapter) -> None:
@@ -173,15 +125,7 @@ def test_invalid_views_are_rejected(adapter: BipedalWalkerAdapter, edit, match: 
         adapter.from_view(state, view)
 
 
-def test_json_round_trip(adapter: BipedalWalkerAdapter) -> None:
-    state = load(adapter, "walking")
-    view = adapter.to_view(state)
-    view["terrain"][190]["y"] += 0.1234567
-    edited = adapter.from_view(state, view)
-    for s in (state, edited):
-        back = adapter.state_from_json(json.loads(json.dumps(adapter.state_to_json(s))))
-        assert back == s
-        assert np.array_equal(adapter.state_vector(back), adapter.state_vector(s))
+def test_bad_json_is_a_clear_error(adapter: BipedalWalkerAdapter) -> None:
     with pytest.raises(ValueError, match="not a BipedalWalker state"):
         adapter.state_from_json({"reset_seed": 1, "actions": [[0.0, 1.0]]})
 
@@ -212,19 +156,6 @@ def linear_walker(obs: np.ndarray) -> np.ndarray:
     """A batch-independent policy (row-wise products and sums, no BLAS)."""
     weights = np.random.default_rng(0).normal(size=(24, 4))
     return np.tanh((obs[:, :, None] * weights[None]).sum(axis=1)).astype(np.float32)
-
-
-def test_rollout_batch_equals_single_rollouts(adapter: BipedalWalkerAdapter) -> None:
-    from pifuzz_dsl.engine.rollout import single_rollout
-
-    states = [load(adapter, "walking"), load(adapter, "before_fall")]
-    batched = adapter.rollout_batch(states, [0, 1], linear_walker)
-    single = [
-        single_rollout(adapter, linear_walker, s, r) for s, r in zip(states, [0, 1], strict=True)
-    ]
-    assert batched == single
-    assert [run.outcome for run in batched] == [Outcome.TRUNCATED, Outcome.FAILURE]
-    assert [run.steps for run in batched] == [adapter.max_steps, 1]
 
 
 def batch_sensitive_walker(obs: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ import pytest
 from envs.highway_env.adapter import HighwayEnvAdapter, HighwayEnvState, free
 from envs.highway_env.schema import MAX_VEHICLES
 from pifuzz_dsl.compiler.runtime import Applied, Rejected, compile_file
-from pifuzz_dsl.engine.adapter import CandidateRejected, EnvAdapter, Outcome
+from pifuzz_dsl.engine.adapter import CandidateRejected, Outcome
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = ROOT / "specs" / "highway_env.relax"
@@ -80,29 +80,19 @@ def trace(ad: HighwayEnvAdapter, state: HighwayEnvState, seed: int, policy=None,
     return out
 
 
-def test_implements_the_protocol(adapter: HighwayEnvAdapter) -> None:
-    assert isinstance(adapter, EnvAdapter)
-    assert set(adapter.helpers()) == set(adapter.schema.helpers)
+def test_spaces_horizon_and_traffic(adapter: HighwayEnvAdapter) -> None:
     assert adapter.gamma == 0.8
     assert adapter.max_steps == 30  # duration 30 s at 1 policy step per second
     assert adapter.observation_space.shape == (5, 5)
     assert adapter.action_space.n == 5
+    assert len(adapter.random_init(np.random.default_rng(3)).env.road.vehicles) == 11
 
 
-def test_random_init_draws_from_rng_only(adapter: HighwayEnvAdapter) -> None:
-    a = adapter.random_init(np.random.default_rng(3))
-    adapter.random_init(np.random.default_rng(99))
-    b = adapter.random_init(np.random.default_rng(3))
-    assert json.dumps(adapter.state_to_json(a)) == json.dumps(adapter.state_to_json(b))
-    assert len(a.env.road.vehicles) == 11
-
-
-def test_set_state_and_seed_give_bit_identical_runs(adapter, states) -> None:
+def test_the_seed_changes_nothing(adapter, states) -> None:
+    """Stepping draws nothing (module docstring), so every seed gives the same run. (That
+    the same seed gives the same run is the contract suite's.)"""
     for s in states:
-        first = trace(adapter, s, seed=7)
-        assert trace(adapter, s, seed=7) == first
-        # Stepping draws nothing (module docstring), so the seed changes nothing either.
-        assert trace(adapter, s, seed=12345) == first
+        assert trace(adapter, s, seed=12345) == trace(adapter, s, seed=7)
 
 
 def test_a_run_draws_no_random_numbers(adapter, states) -> None:
@@ -131,13 +121,8 @@ def test_stored_states_are_not_aliased(adapter, states) -> None:
     assert got.env is not adapter._env
 
 
-def test_json_round_trip_is_bit_identical(adapter, states) -> None:
-    for s in states:
-        data = json.loads(json.dumps(adapter.state_to_json(s)))
-        back = adapter.state_from_json(data)
-        assert json.dumps(adapter.state_to_json(back)) == json.dumps(data)
-        assert trace(adapter, back, seed=3) == trace(adapter, s, seed=3)
-    # A state after a crash (crash flags, impacts) survives the trip too.
+def test_a_crashed_state_survives_the_json_round_trip(adapter, states) -> None:
+    """Crash flags and impacts too (the contract suite round-trips states in general)."""
     adapter.set_state(states[0])
     for _ in range(adapter.max_steps):
         if adapter.step(3).outcome is not None:
@@ -163,14 +148,13 @@ def test_json_is_validated(adapter, states) -> None:
             adapter.state_from_json(data)
 
 
-def test_view_round_trip_keeps_the_state(adapter, states) -> None:
+def test_view_fields_and_ids(adapter, states) -> None:
     s = states[2]
     view = adapter.to_view(s)
     assert set(view) == {"ego", "vehicles"}
     assert set(view["ego"]) == {"lane", "x", "speed"}
     assert all(set(v) == {"lane", "x", "speed", "_id"} for v in view["vehicles"])
-    same = adapter.from_view(s, view)
-    assert json.dumps(adapter.state_to_json(same)) == json.dumps(adapter.state_to_json(s))
+    adapter.from_view(s, view)
     assert view == adapter.to_view(s)  # from_view leaves both its inputs alone
 
 

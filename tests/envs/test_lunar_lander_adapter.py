@@ -1,10 +1,11 @@
-"""LunarLander adapter: exact restore, terrain edits, rejections, JSON, outcomes."""
+"""LunarLander adapter: recorded replays, terrain edits, rejections, outcomes, parked
+simulators. The protocol's rules (exact restore, resuming from get_state, JSON and view
+round trips, batched == one at a time, fresh processes) are checked on every adapter by
+the contract suite, tests/engine/test_adapter_contract.py."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -50,51 +51,11 @@ def test_replay_matches_recorded_observation(adapter: LunarLanderAdapter, name: 
     assert adapter.state_vector(state).tolist() == FIXTURES[name]["observation"]
 
 
-def test_same_state_and_seed_give_identical_runs(adapter: LunarLanderAdapter) -> None:
-    state = load(adapter, "in_flight")
-    obs_a, rew_a, out_a = heuristic_run(adapter, state, seed=11)
-    obs_b, rew_b, out_b = heuristic_run(adapter, state, seed=11)
-    assert np.array_equal(obs_a, obs_b)
-    assert rew_a == rew_b
-    assert out_a is out_b is Outcome.SUCCESS
-
-
 def test_seed_drives_engine_dispersion(adapter: LunarLanderAdapter) -> None:
     state = load(adapter, "in_flight")
     obs_a, _, _ = heuristic_run(adapter, state, seed=11, limit=40)
     obs_b, _, _ = heuristic_run(adapter, state, seed=12, limit=40)
     assert not np.array_equal(obs_a, obs_b)
-
-
-def test_get_state_resumes_the_same_run(adapter: LunarLanderAdapter) -> None:
-    start = load(adapter, "in_flight")
-    full, _, _ = heuristic_run(adapter, start, seed=5, limit=60)
-    heuristic_run(adapter, start, seed=5, limit=25)
-    middle = adapter.get_state()
-    assert len(middle.actions) == len(start.actions) + 25
-    adapter.set_state(middle)
-    assert np.array_equal(adapter.observe(), full[25])
-    continued = [adapter.observe()]
-    for _ in range(35):
-        continued.append(adapter.step(heuristic(adapter._env, adapter.observe())).observation)
-    assert np.array_equal(np.array(continued), full[25:])
-
-
-def test_restore_is_identical_in_a_fresh_process(adapter: LunarLanderAdapter) -> None:
-    state = load(adapter, "in_flight")
-    obs, _, _ = heuristic_run(adapter, state, seed=3, limit=50)
-    heuristic_run(adapter, state, seed=3, limit=50)
-    recipe = json.dumps(adapter.state_to_json(adapter.get_state()))
-    code = (
-        "import json,sys\n"
-        "from envs.lunar_lander.adapter import LunarLanderAdapter\n"
-        "a = LunarLanderAdapter(); s = a.state_from_json(json.loads(sys.argv[1]))\n"
-        "a.set_state(s); print(json.dumps(a.observe().tolist()))\n"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code, recipe], capture_output=True, text=True, check=True
-    )
-    assert json.loads(out.stdout) == obs[-1].tolist()
 
 
 def test_view_matches_schema_and_state(adapter: LunarLanderAdapter) -> None:
@@ -181,23 +142,6 @@ def test_invalid_views_are_rejected(adapter: LunarLanderAdapter, edit, match: st
         adapter.from_view(state, view)
 
 
-def test_unchanged_view_returns_the_state(adapter: LunarLanderAdapter) -> None:
-    state = load(adapter, "touched_down")
-    assert adapter.from_view(state, adapter.to_view(state)) is state
-
-
-def test_json_round_trip(adapter: LunarLanderAdapter) -> None:
-    state = load(adapter, "in_flight")
-    view = adapter.to_view(state)
-    for t in view["terrain"]:
-        t["height"] -= 0.123456789
-    edited = adapter.from_view(state, view)
-    for s in (state, edited):
-        back = adapter.state_from_json(json.loads(json.dumps(adapter.state_to_json(s))))
-        assert back == s
-        assert np.array_equal(adapter.state_vector(back), adapter.state_vector(s))
-
-
 def test_bad_json_is_a_clear_error(adapter: LunarLanderAdapter) -> None:
     with pytest.raises(ValueError, match="not a LunarLander state"):
         adapter.state_from_json({"reset_seed": 1, "actions": [7]})
@@ -244,19 +188,6 @@ def linear_pilot(obs: np.ndarray) -> np.ndarray:
     """A batch-independent policy (row-wise products and sums, no BLAS)."""
     weights = np.random.default_rng(0).normal(size=(8, 4))
     return ((obs[:, :, None] * weights[None]).sum(axis=1)).argmax(axis=1)
-
-
-def test_rollout_batch_equals_single_rollouts(adapter: LunarLanderAdapter) -> None:
-    from pifuzz_dsl.engine.rollout import single_rollout
-
-    states = [load(adapter, "in_flight"), load(adapter, "touched_down"), load(adapter, "in_flight")]
-    seeds = [1, 2, 3]
-    batched = adapter.rollout_batch(states, seeds, linear_pilot)
-    single = [
-        single_rollout(adapter, linear_pilot, s, r) for s, r in zip(states, seeds, strict=True)
-    ]
-    assert batched == single
-    assert batched[0].actions != batched[2].actions or batched[0].steps != batched[2].steps
 
 
 def test_a_checked_candidate_rolls_out_from_the_simulator_its_check_left(
