@@ -34,7 +34,7 @@ from pifuzz_dsl.engine.faults import deadline, describe
 from pifuzz_dsl.engine.fuzzer import Fuzzer, FuzzSettings, PoolEntry
 from pifuzz_dsl.engine.oracles import (
     ORACLE_NAMES,
-    PERFECT_ORACLES,
+    REGISTRY,
     Finding,
     OracleContext,
     OracleSettings,
@@ -76,7 +76,7 @@ class CampaignOptions:
 def available_oracles(adapter: EnvAdapter) -> list[str]:
     """The oracles this adapter supports: the perfect ones need exhaustive search."""
     exhaustive = isinstance(adapter, ExhaustiveSearch)
-    return [n for n in ORACLE_NAMES if exhaustive or n not in PERFECT_ORACLES]
+    return [o.name for o in REGISTRY if exhaustive or not o.needs_exhaustive]
 
 
 def resolve_oracles(requested: list[str] | None, adapter: EnvAdapter) -> list[str]:
@@ -417,7 +417,7 @@ class Campaign:
             "seed": finding.seed,
             "state": state_json,
             "witness": witness,
-            "outcomes": _outcomes(finding),
+            "outcomes": REGISTRY[finding.oracle].outcomes(finding.evidence),
             "evidence": finding.evidence,
             "identity": identity,
             "unique": duplicate_of is None,
@@ -477,20 +477,6 @@ class Campaign:
                 for name, t in self.tallies.items()
             },
         }
-
-
-def _outcomes(finding: Finding) -> dict[str, Any]:
-    ev = finding.evidence
-    if finding.kind == "seed-bug":
-        out = {"bug": ev.get("outcome")}
-        if "witness_outcome" in ev:
-            out["witness"] = ev["witness_outcome"]
-        return out
-    return {
-        key: ev[key]
-        for key in ("p_phi", "witness_p_phi", "p_value", "p_star_per_seed", "p_star_exact")
-        if key in ev
-    }
 
 
 def _nested(counts: Counter[tuple[str, str]]) -> dict[str, dict[str, int]]:

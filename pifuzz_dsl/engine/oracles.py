@@ -20,9 +20,11 @@ compute the true P*_φ, its value is recorded beside the verdict.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
+
+from pydantic import BaseModel
 
 from pifuzz_dsl.engine.adapter import (
     BoundedSearch,
@@ -34,21 +36,22 @@ from pifuzz_dsl.engine.adapter import (
 )
 from pifuzz_dsl.engine.candidates import Candidate, CandidateStream, Operator, Rejection
 from pifuzz_dsl.engine.fuzzer import PoolEntry
+from pifuzz_dsl.engine.records import (
+    BugRecord,
+    PerfectEvidence,
+    PerfectSeedEvidence,
+    PhiEvidence,
+    RuleEvidence,
+    RunEvidence,
+    SeedAndPhiEvidence,
+    SoundEvidence,
+    WitnessRunEvidence,
+)
 from pifuzz_dsl.engine.rollout import Rollouts, run_failed, to_jsonable_action
 from pifuzz_dsl.engine.seeds import derive_seeds, generator
 
-ORACLE_NAMES = (
-    "failureseedbug",
-    "ruleseedbug",
-    "mmseedbugbasic",
-    "mmseedbugext",
-    "mmbug",
-    "mmbugsound",
-    "mmseedbug2bug",
-    "perfectseedbug",
-    "perfectbug",
-)
-PERFECT_ORACLES = ("perfectseedbug", "perfectbug")
+if TYPE_CHECKING:
+    from pifuzz_dsl.engine.replay import Verifier
 
 
 @dataclass(frozen=True)
@@ -255,294 +258,448 @@ class OracleUnavailable(Exception):
     """The adapter lacks a capability this oracle needs (e.g. exhaustive search)."""
 
 
-# -- the oracles -------------------------------------------------------------------------
-def failure_seed_bug(ev: StateEvaluation) -> OracleResult:
-    """FailureSeedBug: every failing run is reported (no avoidability check)."""
-    run = ev.pool_run()
-    if not ev.failed(run):
-        return OracleResult(False)
-    finding = Finding(
-        "failureseedbug",
-        "seed-bug",
-        ev.entry.state,
-        ev.entry.seed,
-        {"outcome": run.outcome.value, "steps": run.steps, "actions": run.actions},
-    )
-    return OracleResult(True, [finding])
+# -- the oracles: one class each, one registry ----------------------------------------------
+class Oracle:
+    """One bug oracle: what it is called, how it judges a pool state, what its records
+    hold, how replay re-checks them, how reports rank it, and how it relates to the other
+    oracles (the §9.1 subset relations). Adding an oracle is one subclass and one line in
+    ``REGISTRY``; nothing else branches on oracle names.
+
+    Instances hold no state: ``judge`` reads everything from the ``StateEvaluation``."""
+
+    name: ClassVar[str]
+    """The name records, ``--oracle`` and ``summary.json`` use (never changes)."""
+    paper_name: ClassVar[str]
+    kind: ClassVar[Literal["seed-bug", "bug"]]
+    """``seed-bug``: a failing run under one seed; ``bug``: P_φ higher than possible."""
+    needs_exhaustive: ClassVar[bool] = False
+    """Needs an adapter with exhaustive search (``ExhaustiveSearch``)."""
+    witness_role: ClassVar[Literal["unrelaxed", "relaxed-from"] | None] = None
+    """The role of the witness its records hold (None: no witness)."""
+    seed_run: ClassVar[bool] = False
+    """Its records hold a failing run of the bug state under the record's seed."""
+    evidence_model: ClassVar[type[BaseModel]]
+    """The shape of its records' ``evidence`` (checked by replay and regress)."""
+    outcome_fields: ClassVar[tuple[str, ...]] = ()
+    """Evidence fields a ``bug`` record repeats in ``outcomes`` (the reports' summary)."""
+    rank: ClassVar[int]
+    """Which of a pool state's bugs a report shows (and replays) first: lowest first,
+    the most specific claim with a witness before the weaker ones."""
+    subset_of: ClassVar[tuple[str, ...]] = ()
+    """Oracles whose flagged pool states include this one's (guaranteed by
+    construction when both run on one ``StateEvaluation``; see the module's notes)."""
+
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        raise NotImplementedError
+
+    @property
+    def reports_relaxed(self) -> bool:
+        """Its bug state is a relaxation of the pool state (the pool state is the witness)."""
+        return self.witness_role == "relaxed-from"
+
+    @property
+    def witness_direction(self) -> Literal["unrelax", "relax"] | None:
+        """The candidate stream its witness comes from."""
+        if self.witness_role is None:
+            return None
+        return "relax" if self.reports_relaxed else "unrelax"
+
+    def finding(self, state: State, seed: int | None, evidence: dict[str, Any],
+                witness: Candidate | None = None) -> Finding:
+        return Finding(self.name, self.kind, state, seed, evidence, witness=witness,
+                       witness_role=self.witness_role if witness is not None else None)
+
+    def outcomes(self, evidence: dict[str, Any]) -> dict[str, Any]:
+        """What a record's ``outcomes`` says, from its evidence: the run outcomes of a
+        seed-bug, the estimates of a bug. Replay checks a record's against this."""
+        if self.kind == "seed-bug":
+            out = {"bug": evidence.get("outcome")}
+            if "witness_outcome" in evidence:
+                out["witness"] = evidence["witness_outcome"]
+            return out
+        return {key: evidence[key] for key in self.outcome_fields
+                if evidence.get(key) is not None}
+
+    def recheck(self, v: Verifier, rec: BugRecord, ev: Any, state: State,
+                witness: State | None) -> None:
+        """The checks of this oracle's own condition, beyond the ones every record gets
+        (provenance, the seed runs, the recomputed witness, the order): ``v`` is replay's
+        verifier, whose building blocks recompute counts, tests and searches."""
+
+    def __repr__(self) -> str:
+        return f"<oracle {self.name}>"
 
 
-def mm_seed_bug_basic(ev: StateEvaluation) -> OracleResult:
-    """BASICSEEDBUGORACLE: s fails under r, some harder t succeeds under r (Prop. 3 (ii))."""
-    run = ev.pool_run()
-    if not ev.failed(run):
-        return OracleResult(False)
-    seed = ev.entry.seed
-    hits, tried = ev.scan(
-        ev.unrelaxed, "unrelax", [seed], lambda c, runs: not ev.failed(runs[0]), stop_at_first=True
-    )
-    if not hits:
-        return OracleResult(False, candidates_tried=tried)
-    k, cand, runs = hits[0]
-    finding = Finding(
-        "mmseedbugbasic",
-        "seed-bug",
-        ev.entry.state,
-        seed,
-        {
-            "outcome": run.outcome.value,
-            "steps": run.steps,
-            "actions": run.actions,
-            "witness_outcome": runs[0].outcome.value,
-            "witness_actions": runs[0].actions,
-            "candidate_index": k,
-            "proof": "Proposition 3 (ii): the harder state is solved under the same seed, "
-            "so this failing run was avoidable",
-            "claim": "a proof under this one seed (no estimate, no error probability): the "
-            "policy's failure from the state under the seed was avoidable, provided the "
-            "operation is a relaxation under every seed (Definition 2)",
-        },
-        witness=cand,
-        witness_role="unrelaxed",
-    )
-    return OracleResult(True, [finding], candidates_tried=tried)
+class FailureSeedBug(Oracle):
+    name = "failureseedbug"
+    paper_name = "FailureSeedBug"
+    kind = "seed-bug"
+    seed_run = True
+    evidence_model = RunEvidence
+    rank = 8
+    subset_of = ()
+
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """FailureSeedBug: every failing run is reported (no avoidability check)."""
+        run = ev.pool_run()
+        if not ev.failed(run):
+            return OracleResult(False)
+        finding = self.finding(
+            ev.entry.state,
+            ev.entry.seed,
+            {"outcome": run.outcome.value, "steps": run.steps, "actions": run.actions},
+        )
+        return OracleResult(True, [finding])
 
 
-def rule_seed_bug(ev: StateEvaluation) -> OracleResult:
-    """RuleSeedBug ("change nothing"): a harder t succeeds under r and π(s) ≠ π(t).
-    Only its true positives are reported (s itself fails under r), as in the paper."""
-    run = ev.pool_run()
-    if not ev.failed(run):
-        return OracleResult(False)
-    seed = ev.entry.seed
-    action_s = ev.first_action(ev.entry.state)
+class RuleSeedBug(Oracle):
+    name = "ruleseedbug"
+    paper_name = "RuleSeedBug"
+    kind = "seed-bug"
+    witness_role = "unrelaxed"
+    seed_run = True
+    evidence_model = RuleEvidence
+    rank = 5
+    subset_of = ("mmseedbugbasic",)
+    """Its acceptance is MMSeedBugBasic's plus a changed first action, on one stream."""
 
-    def accept(cand: Candidate, runs: list[Run]) -> bool:
-        return not ev.failed(runs[0]) and ev.first_action(cand.state) != action_s
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """RuleSeedBug ("change nothing"): a harder t succeeds under r and π(s) ≠ π(t).
+        Only its true positives are reported (s itself fails under r), as in the paper."""
+        run = ev.pool_run()
+        if not ev.failed(run):
+            return OracleResult(False)
+        seed = ev.entry.seed
+        action_s = ev.first_action(ev.entry.state)
 
-    hits, tried = ev.scan(ev.unrelaxed, "unrelax", [seed], accept, stop_at_first=True)
-    if not hits:
-        return OracleResult(False, candidates_tried=tried)
-    k, cand, runs = hits[0]
-    finding = Finding(
-        "ruleseedbug",
-        "seed-bug",
-        ev.entry.state,
-        seed,
-        {
-            "outcome": run.outcome.value,
-            "actions": run.actions,
-            "witness_outcome": runs[0].outcome.value,
-            "witness_actions": runs[0].actions,
-            "first_action": action_s,
-            "witness_first_action": ev.first_action(cand.state),
-            "candidate_index": k,
-        },
-        witness=cand,
-        witness_role="unrelaxed",
-    )
-    return OracleResult(True, [finding], candidates_tried=tried)
+        def accept(cand: Candidate, runs: list[Run]) -> bool:
+            return not ev.failed(runs[0]) and ev.first_action(cand.state) != action_s
 
-
-def mm_seed_bug_ext(ev: StateEvaluation) -> OracleResult:
-    """EXTSEEDBUGORACLE: s succeeds under r; every easier t that fails under r is a seed-bug."""
-    run = ev.pool_run()
-    if ev.failed(run):
-        return OracleResult(False)
-    seed = ev.entry.seed
-    hits, tried = ev.scan(
-        ev.relaxed, "relax", [seed], lambda c, runs: ev.failed(runs[0]), stop_at_first=False
-    )
-    findings = [
-        Finding(
-            "mmseedbugext",
-            "seed-bug",
-            cand.state,
+        hits, tried = ev.scan(ev.unrelaxed, "unrelax", [seed], accept, stop_at_first=True)
+        if not hits:
+            return OracleResult(False, candidates_tried=tried)
+        k, cand, runs = hits[0]
+        finding = self.finding(
+            ev.entry.state,
             seed,
             {
-                "outcome": runs[0].outcome.value,
-                "steps": runs[0].steps,
-                "actions": runs[0].actions,
-                "witness_outcome": run.outcome.value,
-                "witness_actions": run.actions,
+                "outcome": run.outcome.value,
+                "actions": run.actions,
+                "witness_outcome": runs[0].outcome.value,
+                "witness_actions": runs[0].actions,
+                "first_action": action_s,
+                "witness_first_action": ev.first_action(cand.state),
                 "candidate_index": k,
-                "proof": "Proposition 3 (ii): the pool state it relaxes is solved under the "
-                "same seed",
             },
             witness=cand,
-            witness_role="relaxed-from",
         )
-        for k, cand, runs in hits
-    ]
-    return OracleResult(bool(findings), findings, candidates_tried=tried)
+        return OracleResult(True, [finding], candidates_tried=tried)
+
+    def recheck(self, v: Verifier, rec: BugRecord, ev: Any, state: State,
+                witness: State | None) -> None:
+        from pifuzz_dsl.engine.replay import canonical
+
+        assert isinstance(ev, RuleEvidence) and witness is not None
+        a_s, a_t = v.first_action(state), v.first_action(witness)
+        v.check("the first actions reproduce",
+                [a_s, a_t] == canonical([ev.first_action, ev.witness_first_action]),
+                f"got {a_s} and {a_t}")
+        v.check("the policy's first action differs on the witness", a_s != a_t)
 
 
-def mm_bug(ev: StateEvaluation) -> OracleResult:
-    """BUGORACLE: some harder t has a lower estimated P_φ than s (Prop. 3 (i))."""
-    n = len(ev.phi_seeds)
-    fails_s = ev.failures_over_seeds("s", ev.entry.state)
-    if fails_s == 0:
-        return OracleResult(False)  # P(t) < 0 is impossible: no bug can be shown
-    hits, tried = ev.scan(
-        ev.unrelaxed,
-        "unrelax",
-        ev.phi_seeds,
-        lambda c, runs: sum(ev.failed(r) for r in runs) < fails_s,
-        stop_at_first=True,
-    )
-    if not hits:
-        return OracleResult(False, candidates_tried=tried)
-    k, cand, runs = hits[0]
-    fails_t = sum(ev.failed(r) for r in runs)
-    finding = Finding(
-        "mmbug",
-        "bug",
-        ev.entry.state,
-        None,
-        {
-            "phi_seeds": ev.phi_seeds,
-            "failures": fails_s,
-            "witness_failures": fails_t,
-            "p_phi": fails_s / n,
-            "witness_p_phi": fails_t / n,
-            "candidate_index": k,
-        },
-        witness=cand,
-        witness_role="unrelaxed",
-    )
-    return OracleResult(True, [finding], candidates_tried=tried)
+class MMSeedBugBasic(Oracle):
+    name = "mmseedbugbasic"
+    paper_name = "MMSeedBugBasic"
+    kind = "seed-bug"
+    witness_role = "unrelaxed"
+    seed_run = True
+    evidence_model = WitnessRunEvidence
+    rank = 1
+    subset_of = ("perfectseedbug",)
+    """A harder state solved under the seed proves the seed solvable (operations that are
+    relaxations under every seed)."""
+
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """BASICSEEDBUGORACLE: s fails under r, some harder t succeeds under r (Prop. 3 (ii))."""
+        run = ev.pool_run()
+        if not ev.failed(run):
+            return OracleResult(False)
+        seed = ev.entry.seed
+        hits, tried = ev.scan(
+            ev.unrelaxed, "unrelax", [seed], lambda c, runs: not ev.failed(runs[0]),
+            stop_at_first=True,
+        )
+        if not hits:
+            return OracleResult(False, candidates_tried=tried)
+        k, cand, runs = hits[0]
+        finding = self.finding(
+            ev.entry.state,
+            seed,
+            {
+                "outcome": run.outcome.value,
+                "steps": run.steps,
+                "actions": run.actions,
+                "witness_outcome": runs[0].outcome.value,
+                "witness_actions": runs[0].actions,
+                "candidate_index": k,
+                "proof": "Proposition 3 (ii): the harder state is solved under the same seed, "
+                "so this failing run was avoidable",
+                "claim": "a proof under this one seed (no estimate, no error probability): the "
+                "policy's failure from the state under the seed was avoidable, provided the "
+                "operation is a relaxation under every seed (Definition 2)",
+            },
+            witness=cand,
+        )
+        return OracleResult(True, [finding], candidates_tried=tried)
 
 
-def mm_bug_sound(ev: StateEvaluation) -> OracleResult:
-    """MMBug with a stated confidence: select a witness on ``phi_seeds``, test it on fresh
-    ``confirm_seeds``.
+class MMSeedBugExt(Oracle):
+    name = "mmseedbugext"
+    paper_name = "MMSeedBugExt"
+    kind = "seed-bug"
+    witness_role = "relaxed-from"
+    seed_run = True
+    evidence_model = WitnessRunEvidence
+    rank = 4
 
-    MMBug reports s as soon as one of up to ORACLE_BUDGET harder states t has a lower
-    frequency on the same 30 seeds — the maximum of many noisy estimates, so its error
-    rate is unknown. Here the selection seeds only choose t (the lowest selection count
-    in the first block of candidates that holds an MMBug hit); the claim P_φ(π, t) <
-    P_φ(π, s) is then tested once, on seeds the choice never saw, with a one-sided exact
-    paired test at level ``alpha``. One test per state needs no correction for the
-    candidates. A significant result implies a bug: P_φ(π, s) > P_φ(π, t) ≥ P*_φ(t) ≥
-    P*_φ(s) when the operation is a relaxation (Prop. 3 (i)); so among states that are no
-    bug, at most a share ``alpha`` is reported (per state, not per campaign)."""
-    n_sel = len(ev.phi_seeds)
-    fails_s = ev.failures_over_seeds("s", ev.entry.state)
-    if fails_s == 0:
-        return OracleResult(False)
-    stream = ev.unrelaxed
-    chosen: tuple[int, int, Candidate] | None = None
-    scanned = block_start = 0
-    for start in range(0, len(stream), SELECTION_BLOCK):
-        block_start = start
-        items = [
-            (k, c) for k, c in stream.chunk(start, SELECTION_BLOCK) if isinstance(c, Candidate)
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """EXTSEEDBUGORACLE: s succeeds under r; every easier t that fails under r is a seed-bug."""
+        run = ev.pool_run()
+        if ev.failed(run):
+            return OracleResult(False)
+        seed = ev.entry.seed
+        hits, tried = ev.scan(
+            ev.relaxed, "relax", [seed], lambda c, runs: ev.failed(runs[0]), stop_at_first=False
+        )
+        findings = [
+            self.finding(
+                cand.state,
+                seed,
+                {
+                    "outcome": runs[0].outcome.value,
+                    "steps": runs[0].steps,
+                    "actions": runs[0].actions,
+                    "witness_outcome": run.outcome.value,
+                    "witness_actions": run.actions,
+                    "candidate_index": k,
+                    "proof": "Proposition 3 (ii): the pool state it relaxes is solved under the "
+                    "same seed",
+                },
+                witness=cand,
+            )
+            for k, cand, runs in hits
         ]
-        scanned = min(start + SELECTION_BLOCK, len(stream))
-        requests = [(("unrelax", k), c.state, r) for k, c in items for r in ev.phi_seeds]
-        runs = ev.runs(requests)
-        block = []
-        for j, (k, cand) in enumerate(items):
-            fails_t = sum(ev.failed(r) for r in runs[j * n_sel : (j + 1) * n_sel])
-            if fails_t < fails_s:
-                block.append((fails_t, k, cand))
-        if block:
-            chosen = min(block, key=lambda x: (x[0], x[1]))
-            break
-    if chosen is None:
-        return OracleResult(False, candidates_tried=scanned)
-    sel_fails_t, k, cand = chosen
-    seeds = ev.confirm_seeds
-    runs = ev.runs(
-        [("s", ev.entry.state, r) for r in seeds] + [(("unrelax", k), cand.state, r) for r in seeds]
-    )
-    out_s = [ev.failed(r) for r in runs[: len(seeds)]]
-    out_t = [ev.failed(r) for r in runs[len(seeds) :]]
-    b = sum(fs and not ft for fs, ft in zip(out_s, out_t, strict=True))
-    c = sum(ft and not fs for fs, ft in zip(out_s, out_t, strict=True))
-    p_value = mcnemar_one_sided(b, c)
-    alpha = ev.ctx.settings.alpha
-    if not p_value <= alpha:
-        return OracleResult(False, candidates_tried=scanned)
-    n = len(seeds)
-    finding = Finding(
-        "mmbugsound",
-        "bug",
-        ev.entry.state,
-        None,
-        {
-            "test": SOUND_TEST,
-            "hypothesis": "H0: P_φ(π, t) ≥ P_φ(π, s); H1: P_φ(π, t) < P_φ(π, s), "
-            "t the witness (harder than s)",
-            "alpha": alpha,
-            "p_value": p_value,
-            "b": b,
-            "c": c,
-            "n_discordant": b + c,
-            "n": n,
-            "selection_seeds": ev.phi_seeds,
-            "selection_seeds_derivation": {
-                "fn": "derive_seeds", "master": ev.ctx.master_seed, "n": n_sel,
-                "key": ["phi", ev.entry.index],
-            },
-            "selection_failures": fails_s,
-            "selection_witness_failures": sel_fails_t,
-            "selection_block": [block_start, scanned],
-            "confirm_seeds": seeds,
-            "confirm_seeds_derivation": {
-                "fn": "confirmation_seeds", "master": ev.ctx.master_seed, "n": n,
-                "key": ["confirm", ev.entry.index], "excluding": "selection_seeds",
-            },
-            "failures": sum(out_s),
-            "witness_failures": sum(out_t),
-            "p_phi": sum(out_s) / n,
-            "witness_p_phi": sum(out_t) / n,
-            "candidate_index": k,
-            "claim": f"the policy fails on the state more often than necessary, at "
-            f"significance level {alpha:g} (per state); sound if the operation is a "
-            "relaxation under every seed",
-        },
-        witness=cand,
-        witness_role="unrelaxed",
-    )
-    return OracleResult(True, [finding], candidates_tried=scanned)
+        return OracleResult(bool(findings), findings, candidates_tried=tried)
 
 
-def mm_seed_bug_2_bug(ev: StateEvaluation) -> OracleResult:
-    """MMSeedBug2Bug: a MMSeedBugBasic report whose witness t also has P_φ(t) < P_φ(s)."""
-    basic = mm_seed_bug_basic(ev)
-    if not basic.flagged:
-        return OracleResult(False, candidates_tried=basic.candidates_tried)
-    seed_finding = basic.findings[0]
-    witness = seed_finding.witness
-    assert witness is not None
-    k = seed_finding.evidence["candidate_index"]
-    fails_s = ev.failures_over_seeds("s", ev.entry.state)
-    fails_t = ev.failures_over_seeds(("unrelax", k), witness.state)
-    if not fails_t < fails_s:
-        return OracleResult(False, candidates_tried=basic.candidates_tried)
-    n = len(ev.phi_seeds)
-    evidence = dict(seed_finding.evidence)
-    evidence.update(
-        phi_seeds=ev.phi_seeds,
-        failures=fails_s,
-        witness_failures=fails_t,
-        p_phi=fails_s / n,
-        witness_p_phi=fails_t / n,
-        confirmation="MMBug's check adds the claim that the policy fails on the state more "
-        "often than necessary (Prop. 3 (i)), read from point estimates on phi_seeds with no "
-        "stated confidence; the seed-bug part stays a proof. mmbugsound gives that claim "
-        "a significance level",
-    )
-    finding = Finding(
-        "mmseedbug2bug",
-        "bug",
-        ev.entry.state,
-        ev.entry.seed,
-        evidence,
-        witness=witness,
-        witness_role="unrelaxed",
-    )
-    return OracleResult(True, [finding], candidates_tried=basic.candidates_tried)
+class MMBug(Oracle):
+    name = "mmbug"
+    paper_name = "MMBug"
+    kind = "bug"
+    witness_role = "unrelaxed"
+    evidence_model = PhiEvidence
+    outcome_fields = ("p_phi", "witness_p_phi")
+    rank = 2
+    subset_of = ("perfectbug",)
+    """A harder state failing less often on the same seeds bounds P*_φ on those seeds."""
+
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """BUGORACLE: some harder t has a lower estimated P_φ than s (Prop. 3 (i))."""
+        n = len(ev.phi_seeds)
+        fails_s = ev.failures_over_seeds("s", ev.entry.state)
+        if fails_s == 0:
+            return OracleResult(False)  # P(t) < 0 is impossible: no bug can be shown
+        hits, tried = ev.scan(
+            ev.unrelaxed,
+            "unrelax",
+            ev.phi_seeds,
+            lambda c, runs: sum(ev.failed(r) for r in runs) < fails_s,
+            stop_at_first=True,
+        )
+        if not hits:
+            return OracleResult(False, candidates_tried=tried)
+        k, cand, runs = hits[0]
+        fails_t = sum(ev.failed(r) for r in runs)
+        finding = self.finding(
+            ev.entry.state,
+            None,
+            {
+                "phi_seeds": ev.phi_seeds,
+                "failures": fails_s,
+                "witness_failures": fails_t,
+                "p_phi": fails_s / n,
+                "witness_p_phi": fails_t / n,
+                "candidate_index": k,
+            },
+            witness=cand,
+        )
+        return OracleResult(True, [finding], candidates_tried=tried)
+
+    def recheck(self, v: Verifier, rec: BugRecord, ev: Any, state: State,
+                witness: State | None) -> None:
+        assert isinstance(ev, PhiEvidence) and witness is not None
+        v.check_phi(rec, ev, state, witness, show_runs=True)
+
+
+class MMBugSound(Oracle):
+    name = "mmbugsound"
+    paper_name = "MMBugSound (not in the paper)"
+    kind = "bug"
+    witness_role = "unrelaxed"
+    evidence_model = SoundEvidence
+    outcome_fields = ("p_phi", "witness_p_phi", "p_value")
+    rank = 3
+    subset_of = ("mmbug",)
+    """Its witness is chosen among MMBug's hits on the same selection seeds."""
+
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """MMBug with a stated confidence: select a witness on ``phi_seeds``, test it on fresh
+        ``confirm_seeds``.
+
+        MMBug reports s as soon as one of up to ORACLE_BUDGET harder states t has a lower
+        frequency on the same 30 seeds — the maximum of many noisy estimates, so its error
+        rate is unknown. Here the selection seeds only choose t (the lowest selection count
+        in the first block of candidates that holds an MMBug hit); the claim P_φ(π, t) <
+        P_φ(π, s) is then tested once, on seeds the choice never saw, with a one-sided exact
+        paired test at level ``alpha``. One test per state needs no correction for the
+        candidates. A significant result implies a bug: P_φ(π, s) > P_φ(π, t) ≥ P*_φ(t) ≥
+        P*_φ(s) when the operation is a relaxation (Prop. 3 (i)); so among states that are no
+        bug, at most a share ``alpha`` is reported (per state, not per campaign)."""
+        n_sel = len(ev.phi_seeds)
+        fails_s = ev.failures_over_seeds("s", ev.entry.state)
+        if fails_s == 0:
+            return OracleResult(False)
+        stream = ev.unrelaxed
+        chosen: tuple[int, int, Candidate] | None = None
+        scanned = block_start = 0
+        for start in range(0, len(stream), SELECTION_BLOCK):
+            block_start = start
+            items = [
+                (k, c) for k, c in stream.chunk(start, SELECTION_BLOCK) if isinstance(c, Candidate)
+            ]
+            scanned = min(start + SELECTION_BLOCK, len(stream))
+            requests = [(("unrelax", k), c.state, r) for k, c in items for r in ev.phi_seeds]
+            runs = ev.runs(requests)
+            block = []
+            for j, (k, cand) in enumerate(items):
+                fails_t = sum(ev.failed(r) for r in runs[j * n_sel : (j + 1) * n_sel])
+                if fails_t < fails_s:
+                    block.append((fails_t, k, cand))
+            if block:
+                chosen = min(block, key=lambda x: (x[0], x[1]))
+                break
+        if chosen is None:
+            return OracleResult(False, candidates_tried=scanned)
+        sel_fails_t, k, cand = chosen
+        seeds = ev.confirm_seeds
+        runs = ev.runs(
+            [("s", ev.entry.state, r) for r in seeds]
+            + [(("unrelax", k), cand.state, r) for r in seeds]
+        )
+        out_s = [ev.failed(r) for r in runs[: len(seeds)]]
+        out_t = [ev.failed(r) for r in runs[len(seeds) :]]
+        b = sum(fs and not ft for fs, ft in zip(out_s, out_t, strict=True))
+        c = sum(ft and not fs for fs, ft in zip(out_s, out_t, strict=True))
+        p_value = mcnemar_one_sided(b, c)
+        alpha = ev.ctx.settings.alpha
+        if not p_value <= alpha:
+            return OracleResult(False, candidates_tried=scanned)
+        n = len(seeds)
+        finding = self.finding(
+            ev.entry.state,
+            None,
+            {
+                "test": SOUND_TEST,
+                "hypothesis": "H0: P_φ(π, t) ≥ P_φ(π, s); H1: P_φ(π, t) < P_φ(π, s), "
+                "t the witness (harder than s)",
+                "alpha": alpha,
+                "p_value": p_value,
+                "b": b,
+                "c": c,
+                "n_discordant": b + c,
+                "n": n,
+                "selection_seeds": ev.phi_seeds,
+                "selection_seeds_derivation": {
+                    "fn": "derive_seeds", "master": ev.ctx.master_seed, "n": n_sel,
+                    "key": ["phi", ev.entry.index],
+                },
+                "selection_failures": fails_s,
+                "selection_witness_failures": sel_fails_t,
+                "selection_block": [block_start, scanned],
+                "confirm_seeds": seeds,
+                "confirm_seeds_derivation": {
+                    "fn": "confirmation_seeds", "master": ev.ctx.master_seed, "n": n,
+                    "key": ["confirm", ev.entry.index], "excluding": "selection_seeds",
+                },
+                "failures": sum(out_s),
+                "witness_failures": sum(out_t),
+                "p_phi": sum(out_s) / n,
+                "witness_p_phi": sum(out_t) / n,
+                "candidate_index": k,
+                "claim": f"the policy fails on the state more often than necessary, at "
+                f"significance level {alpha:g} (per state); sound if the operation is a "
+                "relaxation under every seed",
+            },
+            witness=cand,
+        )
+        return OracleResult(True, [finding], candidates_tried=scanned)
+
+    def recheck(self, v: Verifier, rec: BugRecord, ev: Any, state: State,
+                witness: State | None) -> None:
+        assert isinstance(ev, SoundEvidence) and witness is not None
+        v.check_sound(rec, ev, state, witness)
+
+
+class MMSeedBug2Bug(Oracle):
+    name = "mmseedbug2bug"
+    paper_name = "MMSeedBug2Bug"
+    kind = "bug"
+    witness_role = "unrelaxed"
+    seed_run = True
+    evidence_model = SeedAndPhiEvidence
+    outcome_fields = ("p_phi", "witness_p_phi")
+    rank = 0
+    subset_of = ("mmseedbugbasic", "mmbug")
+    """A MMSeedBugBasic report whose witness also passes MMBug's test: in both."""
+
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """MMSeedBug2Bug: a MMSeedBugBasic report whose witness t also has P_φ(t) < P_φ(s)."""
+        basic = REGISTRY["mmseedbugbasic"].judge(ev)
+        if not basic.flagged:
+            return OracleResult(False, candidates_tried=basic.candidates_tried)
+        seed_finding = basic.findings[0]
+        witness = seed_finding.witness
+        assert witness is not None
+        k = seed_finding.evidence["candidate_index"]
+        fails_s = ev.failures_over_seeds("s", ev.entry.state)
+        fails_t = ev.failures_over_seeds(("unrelax", k), witness.state)
+        if not fails_t < fails_s:
+            return OracleResult(False, candidates_tried=basic.candidates_tried)
+        n = len(ev.phi_seeds)
+        evidence = dict(seed_finding.evidence)
+        evidence.update(
+            phi_seeds=ev.phi_seeds,
+            failures=fails_s,
+            witness_failures=fails_t,
+            p_phi=fails_s / n,
+            witness_p_phi=fails_t / n,
+            confirmation="MMBug's check adds the claim that the policy fails on the state more "
+            "often than necessary (Prop. 3 (i)), read from point estimates on phi_seeds with no "
+            "stated confidence; the seed-bug part stays a proof. mmbugsound gives that claim "
+            "a significance level",
+        )
+        finding = self.finding(
+            ev.entry.state,
+            ev.entry.seed,
+            evidence,
+            witness=witness,
+        )
+        return OracleResult(True, [finding], candidates_tried=basic.candidates_tried)
+
+    def recheck(self, v: Verifier, rec: BugRecord, ev: Any, state: State,
+                witness: State | None) -> None:
+        assert isinstance(ev, PhiEvidence) and witness is not None
+        v.check_phi(rec, ev, state, witness, show_runs=False)
 
 
 WINNING_SEARCH_NODES = 1_000_000
@@ -550,76 +707,183 @@ WINNING_SEARCH_NODES = 1_000_000
 budget, not a time one, so the record does not depend on the machine's speed)."""
 
 
-def perfect_seed_bug(ev: StateEvaluation) -> OracleResult:
-    """PerfectSeedBug: π fails under r although some action sequence succeeds under r.
+class PerfectSeedBug(Oracle):
+    name = "perfectseedbug"
+    paper_name = "PerfectSeedBug"
+    kind = "seed-bug"
+    needs_exhaustive = True
+    seed_run = True
+    evidence_model = PerfectSeedEvidence
+    rank = 7
+    subset_of = ("failureseedbug",)
+    """It reports failing runs only."""
 
-    When the adapter can also return a winning sequence (``BoundedSearch``; the own
-    Highway answers it exactly in milliseconds), the record keeps it, so that replay
-    checks the claim by playing the sequence instead of trusting a search's verdict."""
-    run = ev.pool_run()
-    if not ev.failed(run) or not ev.solvable(ev.entry.seed):
-        return OracleResult(False)
-    evidence: dict[str, Any] = {"outcome": run.outcome.value, "actions": run.actions,
-                                "solvable": True}
-    adapter = ev.ctx.adapter
-    if isinstance(adapter, BoundedSearch):
-        found = adapter.search_winning_actions(
-            ev.entry.state, ev.entry.seed,
-            SearchBudget(max_seconds=None, max_nodes=WINNING_SEARCH_NODES),
-        )
-        if found.found and found.actions is not None:
-            evidence["winning_actions"] = [to_jsonable_action(a) for a in found.actions]
-    finding = Finding("perfectseedbug", "seed-bug", ev.entry.state, ev.entry.seed, evidence)
-    return OracleResult(True, [finding])
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """PerfectSeedBug: π fails under r although some action sequence succeeds under r.
 
+        When the adapter can also return a winning sequence (``BoundedSearch``; the own
+        Highway answers it exactly in milliseconds), the record keeps it, so that replay
+        checks the claim by playing the sequence instead of trusting a search's verdict."""
+        run = ev.pool_run()
+        if not ev.failed(run) or not ev.solvable(ev.entry.seed):
+            return OracleResult(False)
+        evidence: dict[str, Any] = {"outcome": run.outcome.value, "actions": run.actions,
+                                    "solvable": True}
+        adapter = ev.ctx.adapter
+        if isinstance(adapter, BoundedSearch):
+            found = adapter.search_winning_actions(
+                ev.entry.state, ev.entry.seed,
+                SearchBudget(max_seconds=None, max_nodes=WINNING_SEARCH_NODES),
+            )
+            if found.found and found.actions is not None:
+                evidence["winning_actions"] = [to_jsonable_action(a) for a in found.actions]
+        finding = self.finding(ev.entry.state, ev.entry.seed, evidence)
+        return OracleResult(True, [finding])
 
-def perfect_bug(ev: StateEvaluation) -> OracleResult:
-    """PerfectBug: P_φ(π, s) exceeds the per-seed optimum P*_φ(s) on the same seeds."""
-    n = len(ev.phi_seeds)
-    fails_s = ev.failures_over_seeds("s", ev.entry.state)
-    if fails_s == 0:
-        return OracleResult(False)
-    unsolvable = sum(not ev.solvable(seed) for seed in ev.phi_seeds)
-    if not fails_s > unsolvable:
-        return OracleResult(False)
-    evidence: dict[str, Any] = {
-        "phi_seeds": ev.phi_seeds,
-        "failures": fails_s,
-        "unsolvable_seeds": unsolvable,
-        "p_phi": fails_s / n,
-        "p_star_per_seed": unsolvable / n,
-    }
-    adapter = ev.ctx.adapter
-    if isinstance(adapter, ExhaustiveSearch):
-        try:
-            evidence["p_star_exact"] = adapter.min_failure_probability(ev.entry.state)
-        except NotImplementedError:  # no exact value for this state (Highway-v1's budget)
-            pass
-    finding = Finding("perfectbug", "bug", ev.entry.state, None, evidence)
-    return OracleResult(True, [finding])
+    def recheck(self, v: Verifier, rec: BugRecord, ev: Any, state: State,
+                witness: State | None) -> None:
+        assert isinstance(ev, PerfectSeedEvidence)
+        v.check_perfect_seed(rec, ev, state)
 
 
+class PerfectBug(Oracle):
+    name = "perfectbug"
+    paper_name = "PerfectBug"
+    kind = "bug"
+    needs_exhaustive = True
+    evidence_model = PerfectEvidence
+    outcome_fields = ("p_phi", "p_star_per_seed", "p_star_exact")
+    rank = 6
+
+    def judge(self, ev: StateEvaluation) -> OracleResult:
+        """PerfectBug: P_φ(π, s) exceeds the per-seed optimum P*_φ(s) on the same seeds."""
+        n = len(ev.phi_seeds)
+        fails_s = ev.failures_over_seeds("s", ev.entry.state)
+        if fails_s == 0:
+            return OracleResult(False)
+        unsolvable = sum(not ev.solvable(seed) for seed in ev.phi_seeds)
+        if not fails_s > unsolvable:
+            return OracleResult(False)
+        evidence: dict[str, Any] = {
+            "phi_seeds": ev.phi_seeds,
+            "failures": fails_s,
+            "unsolvable_seeds": unsolvable,
+            "p_phi": fails_s / n,
+            "p_star_per_seed": unsolvable / n,
+        }
+        adapter = ev.ctx.adapter
+        if isinstance(adapter, ExhaustiveSearch):
+            try:
+                evidence["p_star_exact"] = adapter.min_failure_probability(ev.entry.state)
+            except NotImplementedError:  # no exact value for this state (Highway-v1's budget)
+                pass
+        finding = self.finding(ev.entry.state, None, evidence)
+        return OracleResult(True, [finding])
+
+    def recheck(self, v: Verifier, rec: BugRecord, ev: Any, state: State,
+                witness: State | None) -> None:
+        assert isinstance(ev, PerfectEvidence)
+        v.check_perfect(rec, ev, state)
+
+
+@dataclass(frozen=True)
+class Relation:
+    """``sub ⊆ sup``: every pool state ``sub`` flags, ``sup`` flags too (when both run)."""
+
+    sub: str
+    sup: str
+
+    def __str__(self) -> str:
+        return f"{REGISTRY[self.sub].paper_name} ⊆ {REGISTRY[self.sup].paper_name}"
+
+
+class OracleRegistry:
+    """The oracles in their canonical order (records, tables and ``--oracle`` use it)."""
+
+    def __init__(self, oracles: list[Oracle]) -> None:
+        self._by_name = {o.name: o for o in oracles}
+        if len(self._by_name) != len(oracles):
+            raise ValueError("two oracles share a name")
+        self._ranks = sorted(o.rank for o in oracles)
+        for o in oracles:
+            unknown = [n for n in o.subset_of if n not in self._by_name]
+            if unknown:
+                raise ValueError(f"{o.name} is declared a subset of unknown {unknown}")
+
+    def __getitem__(self, name: str) -> Oracle:
+        return self._by_name[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._by_name
+
+    def __iter__(self) -> Iterator[Oracle]:
+        return iter(self._by_name.values())
+
+    def __len__(self) -> int:
+        return len(self._by_name)
+
+    def get(self, name: str) -> Oracle | None:
+        return self._by_name.get(name)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._by_name)
+
+    def relations(self) -> list[Relation]:
+        """Every guaranteed ``sub ⊆ sup``: the declared ones and what follows from them
+        (⊆ is transitive), in registry order."""
+        out: list[Relation] = []
+        for o in self:
+            seen: list[str] = []
+            todo = list(o.subset_of)
+            while todo:
+                sup = todo.pop(0)
+                if sup in seen or sup == o.name:
+                    continue
+                seen.append(sup)
+                todo.extend(self[sup].subset_of)
+            out.extend(Relation(o.name, sup) for sup in sorted(seen, key=self.names.index))
+        return out
+
+    def rank(self, name: str) -> int:
+        """A report's order of preference (unknown names, another version's, last)."""
+        oracle = self.get(name)
+        return oracle.rank if oracle is not None else len(self)
+
+
+REGISTRY = OracleRegistry([
+    FailureSeedBug(),
+    RuleSeedBug(),
+    MMSeedBugBasic(),
+    MMSeedBugExt(),
+    MMBug(),
+    MMBugSound(),
+    MMSeedBug2Bug(),
+    PerfectSeedBug(),
+    PerfectBug(),
+])
+
+ORACLE_NAMES: tuple[str, ...] = REGISTRY.names
+PERFECT_ORACLES: tuple[str, ...] = tuple(o.name for o in REGISTRY if o.needs_exhaustive)
 ORACLES: dict[str, Callable[[StateEvaluation], OracleResult]] = {
-    "failureseedbug": failure_seed_bug,
-    "ruleseedbug": rule_seed_bug,
-    "mmseedbugbasic": mm_seed_bug_basic,
-    "mmseedbugext": mm_seed_bug_ext,
-    "mmbug": mm_bug,
-    "mmbugsound": mm_bug_sound,
-    "mmseedbug2bug": mm_seed_bug_2_bug,
-    "perfectseedbug": perfect_seed_bug,
-    "perfectbug": perfect_bug,
+    o.name: o.judge for o in REGISTRY
 }
+"""Each oracle's ``judge`` by name (the executors' table)."""
 
 __all__ = [
     "ORACLES",
     "ORACLE_NAMES",
+    "PERFECT_ORACLES",
+    "REGISTRY",
     "Candidate",
     "Finding",
+    "Oracle",
     "OracleContext",
+    "OracleRegistry",
     "OracleResult",
     "OracleSettings",
     "OracleUnavailable",
     "Rejection",
+    "Relation",
     "StateEvaluation",
 ]

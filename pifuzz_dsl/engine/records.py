@@ -64,11 +64,19 @@ __all__ = [
     "CampaignFolder",
     "CampaignMeta",
     "ErrorRecord",
+    "PerfectEvidence",
+    "PerfectSeedEvidence",
+    "PhiEvidence",
     "PoolRecord",
     "RecordError",
+    "RuleEvidence",
+    "RunEvidence",
+    "SeedAndPhiEvidence",
+    "SoundEvidence",
     "StoreError",
     "Summary",
     "WitnessRecord",
+    "WitnessRunEvidence",
     "field_error",
     "load_folder",
     "parse_bug_record",
@@ -213,6 +221,72 @@ class BugRecord(_Record):
     unique: bool = True
     duplicate_of: str | None = None
     elapsed_s: float | None = None
+
+
+# -- the evidence of each oracle (``Oracle.evidence_model`` names its own) ---------------------
+class RunEvidence(_Record):
+    outcome: str
+    actions: list[Any]
+    steps: int | None = None
+
+
+class WitnessRunEvidence(RunEvidence):
+    witness_outcome: str
+    witness_actions: list[Any]
+    candidate_index: int | None = None
+
+
+class RuleEvidence(WitnessRunEvidence):
+    first_action: Any
+    witness_first_action: Any
+
+
+class PhiEvidence(_Record):
+    phi_seeds: list[int]
+    failures: int
+    witness_failures: int
+    p_phi: float
+    witness_p_phi: float
+    candidate_index: int | None = None
+
+
+class SeedAndPhiEvidence(WitnessRunEvidence, PhiEvidence):
+    pass
+
+
+class SoundEvidence(_Record):
+    alpha: float
+    p_value: float
+    b: int
+    c: int
+    n_discordant: int
+    n: int
+    selection_seeds: list[int]
+    selection_failures: int
+    selection_witness_failures: int
+    selection_block: list[int]
+    confirm_seeds: list[int]
+    confirm_seeds_derivation: dict[str, Any] | None = None
+    failures: int
+    witness_failures: int
+    p_phi: float
+    witness_p_phi: float
+    candidate_index: int | None = None
+
+
+class PerfectSeedEvidence(RunEvidence):
+    solvable: bool = True
+    winning_actions: list[Any] | None = None
+    """Recorded since the winning sequence is kept (adapters with ``BoundedSearch``)."""
+
+
+class PerfectEvidence(_Record):
+    phi_seeds: list[int]
+    failures: int
+    unsolvable_seeds: int
+    p_phi: float
+    p_star_per_seed: float
+    p_star_exact: float | None = None
 
 
 # -- errors.jsonl -----------------------------------------------------------------------------

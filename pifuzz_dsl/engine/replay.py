@@ -35,128 +35,57 @@ from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ValidationError
 
 from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch, Outcome, Run, State
 from pifuzz_dsl.engine.candidates import Candidate, CandidateStream, Operator
 from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE, bug_identity
+from pifuzz_dsl.engine.oracles import REGISTRY, Oracle
+from pifuzz_dsl.engine.records import (
+    BugRecord,
+    PerfectEvidence,
+    PerfectSeedEvidence,
+    PhiEvidence,
+    RuleEvidence,
+    RunEvidence,
+    SoundEvidence,
+    WitnessRecord,
+    WitnessRunEvidence,
+)
 from pifuzz_dsl.engine.rollout import Rollouts, run_failed
 from pifuzz_dsl.engine.seeds import derive_seed, derive_seeds, generator
 from pifuzz_dsl.policies.base import PolicyCallError
 
 Status = Literal["verified", "failed", "unverifiable"]
 
-SEED_BUG_ORACLES = ("failureseedbug", "ruleseedbug", "mmseedbugbasic", "mmseedbugext",
-                    "perfectseedbug")
-BUG_ORACLES = ("mmbug", "mmbugsound", "mmseedbug2bug", "perfectbug")
-WITNESS_ORACLES = ("ruleseedbug", "mmseedbugbasic", "mmseedbugext", "mmbug", "mmbugsound",
-                   "mmseedbug2bug")
 OLD_WITNESS = "witness not verifiable (old record)"
 
+# What each oracle's records hold, read from the oracle objects (kept as tables for the
+# modules that read records by oracle name: regress, reports).
+EVIDENCE: dict[str, type[BaseModel]] = {o.name: o.evidence_model for o in REGISTRY}
+SEED_BUG_ORACLES = tuple(o.name for o in REGISTRY if o.kind == "seed-bug")
+BUG_ORACLES = tuple(o.name for o in REGISTRY if o.kind == "bug")
+WITNESS_ORACLES = tuple(o.name for o in REGISTRY if o.witness_role is not None)
 
-# -- the record's shape (a boundary: records are files anyone can edit) -----------------
-class _Record(BaseModel):
-    model_config = ConfigDict(extra="allow", strict=True)
-
-
-class WitnessRecord(_Record):
-    role: Literal["unrelaxed", "relaxed-from"]
-    operation: str
-    direction: Literal["unrelax", "relax"]
-    params: dict[str, Any]
-    picked: dict[str, Any]
-    state: Any
-
-
-class BugRecord(_Record):
-    id: str = "?"
-    oracle: str
-    kind: str | None = None
-    pool_index: int | None = None
-    seed: int | None = None
-    state: Any
-    witness: WitnessRecord | None = None
-    outcomes: dict[str, Any] | None = None
-    evidence: dict[str, Any] = {}
-    identity: str | None = None
-
-
-class RunEvidence(_Record):
-    outcome: str
-    actions: list[Any]
-    steps: int | None = None
-
-
-class WitnessRunEvidence(RunEvidence):
-    witness_outcome: str
-    witness_actions: list[Any]
-    candidate_index: int | None = None
-
-
-class RuleEvidence(WitnessRunEvidence):
-    first_action: Any
-    witness_first_action: Any
-
-
-class PhiEvidence(_Record):
-    phi_seeds: list[int]
-    failures: int
-    witness_failures: int
-    p_phi: float
-    witness_p_phi: float
-    candidate_index: int | None = None
-
-
-class SeedAndPhiEvidence(WitnessRunEvidence, PhiEvidence):
-    pass
-
-
-class SoundEvidence(_Record):
-    alpha: float
-    p_value: float
-    b: int
-    c: int
-    n_discordant: int
-    n: int
-    selection_seeds: list[int]
-    selection_failures: int
-    selection_witness_failures: int
-    selection_block: list[int]
-    confirm_seeds: list[int]
-    confirm_seeds_derivation: dict[str, Any] | None = None
-    failures: int
-    witness_failures: int
-    p_phi: float
-    witness_p_phi: float
-    candidate_index: int | None = None
-
-
-class PerfectSeedEvidence(RunEvidence):
-    solvable: bool = True
-    winning_actions: list[Any] | None = None
-    """Recorded since the winning sequence is kept (adapters with ``BoundedSearch``)."""
-
-
-class PerfectEvidence(_Record):
-    phi_seeds: list[int]
-    failures: int
-    unsolvable_seeds: int
-    p_phi: float
-    p_star_per_seed: float
-    p_star_exact: float | None = None
-
-
-EVIDENCE: dict[str, type[_Record]] = {
-    "failureseedbug": RunEvidence,
-    "ruleseedbug": RuleEvidence,
-    "mmseedbugbasic": WitnessRunEvidence,
-    "mmseedbugext": WitnessRunEvidence,
-    "mmbug": PhiEvidence,
-    "mmbugsound": SoundEvidence,
-    "mmseedbug2bug": SeedAndPhiEvidence,
-    "perfectseedbug": PerfectSeedEvidence,
-    "perfectbug": PerfectEvidence,
-}
+__all__ = [
+    "BUG_ORACLES",
+    "EVIDENCE",
+    "SEED_BUG_ORACLES",
+    "WITNESS_ORACLES",
+    "BugRecord",
+    "CampaignEvidence",
+    "PerfectEvidence",
+    "PerfectSeedEvidence",
+    "PhiEvidence",
+    "ReplayResult",
+    "RuleEvidence",
+    "RunEvidence",
+    "SoundEvidence",
+    "Verifier",
+    "WitnessRecord",
+    "WitnessRunEvidence",
+    "verify_bug",
+]
 
 
 # -- what the campaign folder adds ----------------------------------------------------------
@@ -268,7 +197,7 @@ def verify_bug(
     campaign: CampaignEvidence | None = None,
 ) -> ReplayResult:
     """Check one record's claim; with ``campaign``, against the campaign folder too."""
-    verifier = _Verifier(record, adapter, rollouts, truncation, campaign)
+    verifier = Verifier(record, adapter, rollouts, truncation, campaign)
     verifier.run()
     result = verifier.result
     result.reproduced = bool(result.checks) and all(ok for _, ok in result.checks)
@@ -279,7 +208,11 @@ class _Stop(Exception):
     """A check failed that later checks depend on (e.g. an unreadable state)."""
 
 
-class _Verifier:
+class Verifier:
+    """Checks one record: the checks every record gets here, and building blocks
+    (``check``, ``runs``, ``failures``, ``check_phi`` ...) for each oracle's own
+    ``Oracle.recheck``."""
+
     def __init__(self, record: dict[str, Any], adapter: EnvAdapter, rollouts: Rollouts,
                  truncation: str, campaign: CampaignEvidence | None) -> None:
         self.raw = record
@@ -345,14 +278,16 @@ class _Verifier:
             rec = BugRecord.model_validate(self.raw)
         except ValidationError as err:
             self.require("the record is well-formed", False, _first_error(err))
-        oracle = rec.oracle
-        self.require("the oracle is known", oracle in EVIDENCE, f"unknown oracle {oracle!r}")
+        found = REGISTRY.get(rec.oracle)
+        self.require("the oracle is known", found is not None, f"unknown oracle {rec.oracle!r}")
+        assert found is not None
+        oracle = found
         try:
-            ev = EVIDENCE[oracle].model_validate(rec.evidence)
+            ev = oracle.evidence_model.model_validate(rec.evidence)
         except ValidationError as err:
-            self.require(f"the record holds the evidence a {oracle} record needs", False,
+            self.require(f"the record holds the evidence a {oracle.name} record needs", False,
                          _first_error(err))
-        self._summary_fields(rec, ev)
+        self._summary_fields(oracle, rec, ev)
         try:
             state = self.adapter.state_from_json(rec.state)
             witness = (self.adapter.state_from_json(rec.witness.state)
@@ -360,53 +295,27 @@ class _Verifier:
         except Exception as err:  # whatever the adapter's parser raises on a forged state
             self.require("the record's states are states of this campaign's domain", False,
                          f"{type(err).__name__}: {err}")
-        if oracle in WITNESS_ORACLES:
+        if oracle.witness_role is not None:
             self.require("the record has a witness", rec.witness is not None)
-        self._provenance(rec, ev)
-        if oracle in SEED_BUG_ORACLES or oracle == "mmseedbug2bug":
+        self._provenance(oracle, rec)
+        if oracle.seed_run:
             self._seed_runs(rec, ev, state, witness)
-        if rec.witness is not None and oracle in WITNESS_ORACLES:
-            self._witness(rec, ev, state, witness)
-        if oracle == "ruleseedbug":
-            assert isinstance(ev, RuleEvidence) and witness is not None
-            a_s, a_t = self.first_action(state), self.first_action(witness)
-            self.check("the first actions reproduce",
-                       [a_s, a_t] == canonical([ev.first_action, ev.witness_first_action]),
-                       f"got {a_s} and {a_t}")
-            self.check("the policy's first action differs on the witness", a_s != a_t)
-        if oracle in ("mmbug", "mmseedbug2bug"):
-            assert isinstance(ev, PhiEvidence) and witness is not None
-            self._phi(rec, ev, state, witness)
-        if oracle == "mmbugsound":
-            assert isinstance(ev, SoundEvidence) and witness is not None
-            self._sound(rec, ev, state, witness)
-        if oracle == "perfectseedbug":
-            assert isinstance(ev, PerfectSeedEvidence)
-            self._perfect_seed(rec, ev, state)
-        if oracle == "perfectbug":
-            assert isinstance(ev, PerfectEvidence)
-            self._perfect(rec, ev, state)
+        if rec.witness is not None and oracle.witness_role is not None:
+            self._witness(oracle, rec, ev, state, witness)
+        oracle.recheck(self, rec, ev, state, witness)  # the oracle's own condition
 
     # -- parts of the claim -----------------------------------------------------------------
-    def _summary_fields(self, rec: BugRecord, ev: _Record) -> None:
+    def _summary_fields(self, oracle: Oracle, rec: BugRecord, ev: BaseModel) -> None:
         """``kind`` and ``outcomes`` are what reports read: they must say what the
         evidence says (a forged p-value in ``outcomes`` would mislead a table)."""
-        kind = "seed-bug" if rec.oracle in SEED_BUG_ORACLES else "bug"
-        data = ev.model_dump()
-        if kind == "seed-bug":
-            outcomes = {"bug": data.get("outcome")}
-            if "witness_outcome" in data:
-                outcomes["witness"] = data["witness_outcome"]
-        else:
-            outcomes = {k: data[k] for k in ("p_phi", "witness_p_phi", "p_value",
-                                             "p_star_per_seed", "p_star_exact")
-                        if data.get(k) is not None}
+        kind = oracle.kind
+        outcomes = oracle.outcomes(ev.model_dump())
         ok = rec.kind == kind and canonical(rec.outcomes) == canonical(outcomes)
         self.check("the record's kind and outcomes agree with its evidence", ok,
                    f"kind {rec.kind!r}, outcomes {rec.outcomes}; the evidence gives "
                    f"{kind!r}, {outcomes}")
 
-    def _provenance(self, rec: BugRecord, ev: _Record) -> None:
+    def _provenance(self, oracle: Oracle, rec: BugRecord) -> None:
         c = self.campaign
         if c is None:
             self.result.unverified.append("provenance not checked (no campaign folder)")
@@ -419,14 +328,14 @@ class _Verifier:
         pool = c.pool[index]
         pool_json = canonical(pool.get("state"))
         # MMSeedBugExt reports the relaxed state; its witness is the pool state itself.
-        shown = rec.witness.state if rec.oracle == "mmseedbugext" and rec.witness else rec.state
-        what = "witness" if rec.oracle == "mmseedbugext" else "bug state"
+        shown = rec.witness.state if oracle.reports_relaxed and rec.witness else rec.state
+        what = "witness" if oracle.reports_relaxed else "bug state"
         self.check(f"the {what} is pool state {index}", canonical(shown) == pool_json)
         derived = derive_seed(c.master_seed, "pool-seed", index)
         self.check(f"pool state {index}'s seed derives from the master seed",
                    pool.get("seed") == derived,
                    f"pool.jsonl says {pool.get('seed')}, the master seed gives {derived}")
-        if rec.oracle in SEED_BUG_ORACLES or rec.oracle == "mmseedbug2bug":
+        if oracle.seed_run:
             self.check("the record's seed is the pool state's seed", rec.seed == derived,
                        f"the record says {rec.seed}, pool state {index} has {derived}")
         if rec.identity is not None:
@@ -434,7 +343,7 @@ class _Verifier:
             self.check("the bug's identity is its (oracle, seed, state) hash",
                        rec.identity == again, f"recorded {rec.identity}, computed {again}")
 
-    def _seed_runs(self, rec: BugRecord, ev: _Record, state: State,
+    def _seed_runs(self, rec: BugRecord, ev: BaseModel, state: State,
                    witness: State | None) -> None:
         assert isinstance(ev, RunEvidence)
         seed = rec.seed
@@ -460,14 +369,15 @@ class _Verifier:
                        f"the run ended {wrun.outcome.value} after {wrun.steps} steps: "
                        f"{wrun.actions}")
 
-    def _witness(self, rec: BugRecord, ev: _Record, state: State, witness: State | None
-                 ) -> None:
+    def _witness(self, oracle: Oracle, rec: BugRecord, ev: BaseModel, state: State,
+                 witness: State | None) -> None:
         """Recompute the witness (or, for MMSeedBugExt, the relaxed bug state) from the
         pool state: candidate ``candidate_index`` of the stream the oracle drew."""
         w = rec.witness
         assert w is not None and witness is not None
-        ext = rec.oracle == "mmseedbugext"
-        role, direction = ("relaxed-from", "relax") if ext else ("unrelaxed", "unrelax")
+        ext = oracle.reports_relaxed
+        role, direction = oracle.witness_role, oracle.witness_direction
+        assert direction is not None
         self.check("the witness has its oracle's role", (w.role, w.direction) ==
                    (role, direction), f"role {w.role!r}, direction {w.direction!r}")
         k = getattr(ev, "candidate_index", None)
@@ -531,7 +441,10 @@ class _Verifier:
             return
         self.check(name, direction_holds(direction, relation), f"it is {relation}")
 
-    def _phi(self, rec: BugRecord, ev: PhiEvidence, state: State, witness: State) -> None:
+    def check_phi(self, rec: BugRecord, ev: PhiEvidence, state: State, witness: State,
+                  *, show_runs: bool) -> None:
+        """P_φ counts of the bug state and the witness on the φ seeds, and that the
+        harder witness fails less often (MMBug, MMSeedBug2Bug)."""
         assert rec.witness is not None
         n = len(ev.phi_seeds)
         self._derived_phi_seeds(rec, ev.phi_seeds)
@@ -545,7 +458,7 @@ class _Verifier:
         self.check("the recorded estimates are the counts over the seeds",
                    n > 0 and ev.p_phi == ev.failures / n
                    and ev.witness_p_phi == ev.witness_failures / n)
-        if rec.oracle == "mmbug":
+        if show_runs:
             self.result.runs["bug"] = self.runs(state, _key(rec.state), ev.phi_seeds[:1])[0]
             self.result.runs["witness"] = self.runs(
                 witness, _key(rec.witness.state), ev.phi_seeds[:1])[0]
@@ -560,7 +473,8 @@ class _Verifier:
                      seeds == again, f"{len(seeds)} recorded seeds differ from the "
                      f"{c.phi_seeds} derived ones")
 
-    def _sound(self, rec: BugRecord, ev: SoundEvidence, state: State, witness: State) -> None:
+    def check_sound(self, rec: BugRecord, ev: SoundEvidence, state: State,
+                    witness: State) -> None:
         """MMBugSound: the seeds are the derived ones, the witness is the one the
         selection seeds choose, and the confirmation counts, p-value and verdict
         recompute. Without a campaign the record's own derivation is used."""
@@ -643,7 +557,9 @@ class _Verifier:
                 return
         self.check(name, False, "no candidate fails less often on the selection seeds")
 
-    def _perfect_seed(self, rec: BugRecord, ev: PerfectSeedEvidence, state: State) -> None:
+    def check_perfect_seed(self, rec: BugRecord, ev: PerfectSeedEvidence,
+                           state: State) -> None:
+        """PerfectSeedBug: the recorded winning actions win, or the seed is solvable."""
         seed = rec.seed
         assert seed is not None
         if ev.winning_actions is not None:
@@ -659,7 +575,8 @@ class _Verifier:
         self.check("some action sequence succeeds under the seed",
                    self.adapter.solvable(state, seed))
 
-    def _perfect(self, rec: BugRecord, ev: PerfectEvidence, state: State) -> None:
+    def check_perfect(self, rec: BugRecord, ev: PerfectEvidence, state: State) -> None:
+        """PerfectBug: the P_φ counts and the per-seed optimum (and the exact P*_φ)."""
         if not isinstance(self.adapter, ExhaustiveSearch):
             self.check("the adapter can search exhaustively", False)
             return

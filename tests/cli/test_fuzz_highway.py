@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from pifuzz_dsl.engine.oracles import REGISTRY
 from pifuzz_dsl.engine.store import load_campaign
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -67,12 +68,8 @@ def test_the_campaign_finds_avoidable_and_unavoidable_failures(campaign: Path) -
 
 def test_relations_of_section_9_1_hold_on_highway(campaign: Path) -> None:
     bugs = load_campaign(campaign)["bugs"]
-    rule, basic = flagged(bugs, "ruleseedbug"), flagged(bugs, "mmseedbugbasic")
-    perfect_seed, failure = flagged(bugs, "perfectseedbug"), flagged(bugs, "failureseedbug")
-    mmbug, perfect = flagged(bugs, "mmbug"), flagged(bugs, "perfectbug")
-    assert rule <= basic <= perfect_seed <= failure
-    assert mmbug <= perfect
-    assert flagged(bugs, "mmseedbug2bug") <= basic & mmbug
+    for relation in REGISTRY.relations():  # what each oracle object declares
+        assert flagged(bugs, relation.sub) <= flagged(bugs, relation.sup), str(relation)
 
 
 def test_seed_bug_witnesses_come_from_the_compiled_operations(campaign: Path) -> None:
@@ -129,9 +126,7 @@ def test_relations_hold_with_the_shipped_policy(tmp_path: Path) -> None:
     done = pifuzz("fuzz", SPEC, "--pool-size", "300", "--seed", "0", "--quiet", "--out", out)
     assert done.returncode == 0, done.stderr[-2000:]
     bugs = load_campaign(out)["bugs"]
-    rule, basic = flagged(bugs, "ruleseedbug"), flagged(bugs, "mmseedbugbasic")
-    perfect_seed, failure = flagged(bugs, "perfectseedbug"), flagged(bugs, "failureseedbug")
-    assert rule <= basic <= perfect_seed <= failure
-    assert flagged(bugs, "mmbug") <= flagged(bugs, "perfectbug")
-    assert flagged(bugs, "mmseedbug2bug") <= basic & flagged(bugs, "mmbug")
+    for relation in REGISTRY.relations():  # what each oracle object declares
+        assert flagged(bugs, relation.sub) <= flagged(bugs, relation.sup), str(relation)
+    failure, perfect_seed = flagged(bugs, "failureseedbug"), flagged(bugs, "perfectseedbug")
     assert len(failure) > len(perfect_seed) > 0

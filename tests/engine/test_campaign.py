@@ -3,7 +3,7 @@ import subprocess
 import sys
 from collections import defaultdict
 
-from pifuzz_dsl.engine.oracles import ORACLE_NAMES
+from pifuzz_dsl.engine.oracles import ORACLE_NAMES, REGISTRY
 from pifuzz_dsl.engine.store import load_campaign
 from tests.engine.conftest import run_toy_campaign
 
@@ -43,16 +43,16 @@ def test_campaign_finds_avoidable_failures(toy_campaign):
 
 
 def test_guaranteed_relations_of_section_9_1(toy_campaign):
+    """The relations each oracle object declares (and what follows from them): RuleSeedBug
+    ⊆ MMSeedBugBasic ⊆ PerfectSeedBug ⊆ FailureSeedBug, MMBug ⊆ PerfectBug, MMSeedBug2Bug
+    ⊆ MMSeedBugBasic ∩ MMBug, MMBugSound ⊆ MMBug."""
     out, _, _ = toy_campaign
     bugs = load_campaign(out)["bugs"]
-    rule, basic = flagged(bugs, "ruleseedbug"), flagged(bugs, "mmseedbugbasic")
-    perfect_seed, failure = flagged(bugs, "perfectseedbug"), flagged(bugs, "failureseedbug")
-    mmbug, perfect = flagged(bugs, "mmbug"), flagged(bugs, "perfectbug")
-    two = flagged(bugs, "mmseedbug2bug")
-    assert rule <= basic <= perfect_seed <= failure
-    assert mmbug <= perfect
-    assert two <= basic & mmbug
-    assert basic, "the relations must be checked on a campaign that found something"
+    relations = REGISTRY.relations()
+    assert len(relations) >= 7
+    for relation in relations:
+        assert flagged(bugs, relation.sub) <= flagged(bugs, relation.sup), str(relation)
+    assert flagged(bugs, "mmseedbugbasic"), "checked on a campaign that found something"
 
 
 def test_every_seed_bug_names_its_seed_and_witness(toy_campaign):

@@ -18,6 +18,7 @@ from pifuzz_dsl.engine.campaign import Campaign, CampaignOptions
 from pifuzz_dsl.engine.loading import instantiate_adapter, load_spec_or_ir
 from pifuzz_dsl.engine.oracles import (
     ORACLE_NAMES,
+    REGISTRY,
     SOUND_TEST,
     confirmation_seeds,
     mcnemar_one_sided,
@@ -92,8 +93,12 @@ def test_record_carries_test_counts_p_value_alpha_and_seeds(campaign) -> None:
 def test_relations_hold_on_the_records(campaign) -> None:
     """MMBugSound picks its witness among MMBug's hits on the same seeds, and MMBug ⊆
     PerfectBug by construction (both read the same 30 seeds), so the chain holds."""
-    s, m, p = (flagged(campaign, o) for o in ("mmbugsound", "mmbug", "perfectbug"))
-    assert s <= m <= p
+    ran = {"mmbugsound", "mmbug", "perfectbug"}
+    relations = [r for r in REGISTRY.relations() if {r.sub, r.sup} <= ran]
+    assert {(r.sub, r.sup) for r in relations} == {
+        ("mmbugsound", "mmbug"), ("mmbugsound", "perfectbug"), ("mmbug", "perfectbug")}
+    for relation in relations:
+        assert flagged(campaign, relation.sub) <= flagged(campaign, relation.sup), str(relation)
 
 
 def test_replay_recomputes_the_test(campaign) -> None:
