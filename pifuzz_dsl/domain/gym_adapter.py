@@ -21,7 +21,11 @@ realises it with one or more of
 * ``build(layout) -> dict``: constructor arguments (an env per layout, cached);
 * ``reset_options(layout) -> dict``: the ``options`` of ``reset``;
 * ``edit(env, layout) -> obs | None``: change the env right after ``reset`` (return the
-  new observation when the edit changes it).
+  new observation when the edit changes it). Set the whole layout: the simulator may
+  have been edited for another layout before (never for an unedited state, though).
+
+``observation(env, obs)`` (with an ``observation_space`` class attribute) gives the
+policy more than the env's own observation, e.g. the map.
 
 ``build``, ``reset_options`` and ``edit`` are called only for an edited state; an
 unedited one is the env as ``reset`` draws it. Constructor arguments that every layout
@@ -116,12 +120,15 @@ class GymAdapter(ReplayAdapter):
         return gym.make(self.env_id, render_mode=render_mode, **kwargs).unwrapped
 
     def env_key(self, layout: dict[str, Any] | None) -> str:
+        """An unedited recipe never replays in a simulator an ``edit`` touched (an edit
+        after reset may persist through the next reset); edited ones share simulators
+        by their constructor arguments."""
         if layout is None:
             return ""
         text = canonical_json(layout)
         key = self._keys.get(text)
         if key is None:
-            key = self._keys[text] = canonical_json(self.build(layout))
+            key = self._keys[text] = "layout:" + canonical_json(self.build(layout))
             if len(self._keys) > 4096:
                 self._keys.pop(next(iter(self._keys)))
         return key

@@ -222,8 +222,10 @@ class ReplayAdapter(NarrowAdapter):
         self._workers: list[ReplayAdapter] = []
         self._env_key = self.env_key(None)
         self._env: Any = self.make_env(None, None)
-        self.observation_space = self._env.observation_space
-        self.action_space = self._env.action_space
+        if getattr(type(self), "observation_space", None) is None:
+            self.observation_space = self._env.observation_space
+        if getattr(type(self), "action_space", None) is None:
+            self.action_space = self._env.action_space
         self._base: Recipe | None = None
         self._actions: list[Any] = []
         self._reseeds: list[tuple[int, int]] = []
@@ -259,6 +261,12 @@ class ReplayAdapter(NarrowAdapter):
     def outcome(self, env: Any, obs: np.ndarray, reward: float, terminated: bool,
                 truncated: bool) -> Outcome | None:
         """How a step ended the episode, ``None`` while it goes on."""
+
+    def observation(self, env: Any, obs: Any) -> np.ndarray:
+        """The policy's observation of ``env`` whose own observation is ``obs`` (default:
+        ``obs``; e.g. add the map a policy must see). A domain that changes it declares
+        ``observation_space`` as a class attribute."""
+        return obs
 
     def trace(self, env: Any, obs: np.ndarray, reward: float, terminated: bool,
               truncated: bool) -> Hashable:
@@ -351,7 +359,7 @@ class ReplayAdapter(NarrowAdapter):
                 self.reseed(env, reseeds[i])
             obs, reward, terminated, truncated, _ = env.step(self.replay_action(action))
             self._record(env, i + 1, (obs, reward, terminated, truncated), trace, reference)
-        return obs
+        return np.array(self.observation(env, obs))
 
     def _record(self, env: Any, step: int, result: tuple[Any, Any, Any, Any],
                 trace: list[Hashable] | None, reference: list[Hashable] | None) -> None:
@@ -408,10 +416,11 @@ class ReplayAdapter(NarrowAdapter):
     def step(self, action: Any) -> StepResult:
         self._require_state()
         a = self.sim_action(action)
-        obs, reward, terminated, truncated, _ = self._env.step(a)
+        raw, reward, terminated, truncated, _ = self._env.step(a)
         self._actions.append(self.stored_action(a))
-        self._obs = np.array(obs)
-        outcome = self.outcome(self._env, obs, float(reward), bool(terminated), bool(truncated))
+        obs = np.array(self.observation(self._env, raw))
+        self._obs = obs
+        outcome = self.outcome(self._env, raw, float(reward), bool(terminated), bool(truncated))
         return StepResult(np.array(obs), float(reward), outcome)
 
     def get_state(self) -> Recipe:
