@@ -498,7 +498,7 @@ class ReplayAdapter(NarrowAdapter):
             obs = self._replay(env, candidate, reference=trace)
             view = self.snapshot(env)
             if self.check_realised_view:
-                self._check_realised(requested, view)
+                self.check_realised(requested, view)
             probe = self.probe_action is not None and (
                 not self.keep_checked_simulators or not candidate.actions
                 or self.probe_needed(env, info)
@@ -522,7 +522,11 @@ class ReplayAdapter(NarrowAdapter):
         object.__setattr__(candidate, "_obs", np.array(obs))
         object.__setattr__(candidate, "_view", view)
 
-    def _check_realised(self, requested: View, view: View) -> None:
+    def check_realised(self, requested: View, view: View) -> None:
+        """Raise ``CandidateRejected`` unless the replayed candidate's ``view`` shows the
+        writable values ``requested`` (floats within ``realise_tolerance``, sets as
+        multisets). A domain that derives some values from others (a pad height from the
+        terrain) overrides this with its own rule."""
         for name, t in self.schema.variables.items():
             if _all_readonly(t):
                 continue
