@@ -28,6 +28,7 @@ import numpy as np
 from envs.highway.dynamics import (
     DEFAULT_MAX_STEPS,
     N_ACTIONS,
+    TRAFFIC_ENTRY,
     Action,
     HighwayState,
     StepOutcome,
@@ -116,8 +117,8 @@ def _seed(rng: np.random.Generator) -> int:
     return int(rng.integers(0, 2**63))
 
 
-def walk_state(rng: np.random.Generator, act: ActFn | None, max_walk: int = MAX_WALK
-               ) -> tuple[HighwayState, int]:
+def walk_state(rng: np.random.Generator, act: ActFn | None, max_walk: int = MAX_WALK,
+               traffic: str = TRAFFIC_ENTRY) -> tuple[HighwayState, int]:
     """A mid-episode state: a random initial state advanced by 1..max_walk steps of the
     policy (``act``; half the steps) or random actions, redrawn until the walk is still
     running at its end. Returns the state and the walk length."""
@@ -130,7 +131,7 @@ def walk_state(rng: np.random.Generator, act: ActFn | None, max_walk: int = MAX_
                 a = int(np.asarray(act(observe(state)[None, :])).reshape(-1)[0])
             else:
                 a = int(rng.integers(0, N_ACTIONS))
-            state, outcome = step_scalar(state, a, seed)
+            state, outcome = step_scalar(state, a, seed, traffic)
             if outcome != StepOutcome.RUNNING:
                 break
         else:
@@ -142,6 +143,7 @@ def sample_cases(
     rng: np.random.Generator,
     pool: Sequence[dict[str, Any]] | None = None,
     act: ActFn | None = None,
+    traffic: str = TRAFFIC_ENTRY,
 ) -> list[Case]:
     """``n`` cases: ``n - n // 2`` random initial states, ``n // 2`` states of a campaign
     pool (with their records' seeds; drawn without replacement unless the pool is smaller
@@ -162,7 +164,7 @@ def sample_cases(
             ))
     else:
         for k in range(n_rest):
-            state, length = walk_state(rng, act)
+            state, length = walk_state(rng, act, traffic=traffic)
             cases.append(Case(n_init + k, "walk", state, _seed(rng), f"init+{length}"))
     return cases
 
@@ -254,7 +256,7 @@ def classify(cmp: Comparison) -> str:
 
 def compare(case: Case, kind: str, actions: list[int], tr: Transcription = DEFAULT,
             max_steps: int = DEFAULT_MAX_STEPS) -> Comparison:
-    own = run_own(case.state, case.seed, actions, max_steps)
+    own = run_own(case.state, case.seed, actions, max_steps, traffic=tr.traffic)
     he = run_highway_env(case.state, case.seed, actions, tr, max_steps)
     cmp = Comparison(case, kind, list(actions), own, he)
     if not cmp.agree:
@@ -336,7 +338,8 @@ def check_consistency(
                     continue
                 result.premises[sim] += 1
                 if sim == "own":
-                    run_t = run_own(t_state, case.seed, cmp.actions, max_steps)
+                    run_t = run_own(t_state, case.seed, cmp.actions, max_steps,
+                                    traffic=tr.traffic)
                 else:
                     run_t = run_highway_env(t_state, case.seed, cmp.actions, tr, max_steps)
                 if run_t.outcome != SUCCESS:

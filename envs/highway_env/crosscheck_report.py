@@ -81,13 +81,13 @@ def _poly_snapshot(scene: HighwayEnvScene) -> dict[str, Any]:
     }
 
 
-def _own_frames(d: dict[str, Any]) -> list[HighwayState]:
+def _own_frames(d: dict[str, Any], traffic: str) -> list[HighwayState]:
     """The own states before and after the decisive step."""
     s = state_from_json(d["state"])
     k = min(d["own"]["steps"], d["highway_env"]["steps"])
     states = [s]
     for a in d["actions"][:k]:
-        s, _ = step_scalar(s, a, d["seed"])
+        s, _ = step_scalar(s, a, d["seed"], traffic)
         states.append(s)
     return [states[k - 1], states[k]]
 
@@ -107,7 +107,7 @@ def draw_cases(cases: Sequence[dict[str, Any]], path: Path, tr: Transcription = 
             ax.axis("off")
         axes[0, 0].text(0.5, 0.5, "no disagreements", ha="center", va="center")
     for i, d in enumerate(cases):
-        own_states = _own_frames(d)
+        own_states = _own_frames(d, tr.traffic)
         he_frames, k = _he_frames(d, tr)
         centre = float(own_states[0].ego_cell)
         lo = max(0.0, centre - WINDOW_BEHIND)
@@ -242,8 +242,9 @@ def markdown(data: dict[str, Any], figure: str | None) -> str:
     lines += [
         "",
         "Each disagreement in `crosscheck.json` holds the state, seed and actions; "
-        "`run_own(state_from_json(d['state']), d['seed'], d['actions'])` and "
-        "`run_highway_env(...)` of `envs.highway_env.transcribe` reproduce it.",
+        "`run_own(state_from_json(d['state']), d['seed'], d['actions'], "
+        "traffic=...)` and `run_highway_env(...)` (with the `transcription` above) of "
+        "`envs.highway_env.transcribe` reproduce it.",
         "",
     ]
     return "\n".join(lines)

@@ -66,6 +66,9 @@ least ``entry_guard(speed)`` cells in (its position rounded to a cell). These ar
 simulator's draws, keyed by (seed, step, slot), so the entries are the own run's entries
 whenever the two egos are within half a cell of each other, and removing a car changes
 nothing else in either simulator (the metamorphic consistency check relies on that).
+With ``Transcription.traffic = "stochastic"`` (``pifuzz/Highway-v1``) the waiting car
+enters at its drawn cell ``reentry_cell(seed, t, slot)`` instead, unless the own exclusion
+zone around the ego (its position rounded to a cell, its target speed) forbids that cell.
 """
 
 from __future__ import annotations
@@ -86,14 +89,19 @@ from envs.highway.dynamics import (
     MIN_SPEED,
     ON,
     P_ENTER,
+    TRAFFIC_ENTRY,
+    TRAFFIC_STOCHASTIC,
     WAITING,
     Action,
     HighwayState,
     StepOutcome,
+    check_traffic,
     entry_allowed,
     entry_uniform,
     normalize_seed,
+    reentry_cell,
     step_scalar,
+    stochastic_entry_allowed,
 )
 from envs.highway.schema import MAX_CARS, N_LANES, ROAD_LENGTH
 
@@ -143,8 +151,12 @@ class Transcription:
     change (the heading turns up to 0.25 rad)."""
     offroad_is_crash: bool = True
     """Score a lane change towards a lane that does not exist as a crash."""
+    traffic: str = TRAFFIC_ENTRY
+    """The own traffic law both simulators follow: ``entry`` (Highway-v0) or
+    ``stochastic`` (Highway-v1, re-entry at a random cell of the lane)."""
 
     def __post_init__(self) -> None:
+        check_traffic(self.traffic)
         if not self.cell_m > 0 or not self.step_s > 0 or self.sim_hz < 1:
             raise ValueError("cell_m, step_s and sim_hz must be positive")
         if round(self.step_s * self.sim_hz) < 1:
@@ -191,6 +203,7 @@ class Transcription:
             "ego_tau_lateral": self.ego_tau_lateral,
             "ego_hold_forward_speed": self.ego_hold_forward_speed,
             "offroad_is_crash": self.offroad_is_crash,
+            "traffic": self.traffic,
         }
 
 
@@ -245,6 +258,7 @@ def run_own(
     actions: Sequence[int],
     max_steps: int = DEFAULT_MAX_STEPS,
     record: bool = False,
+    traffic: str = TRAFFIC_ENTRY,
 ) -> SimRun:
     """The own Highway's run of ``actions`` (KEEP once they are used up)."""
     seed = normalize_seed(seed)
@@ -256,7 +270,7 @@ def run_own(
             run.trace.append(own_snapshot(s))
         a = int(actions[k]) if k < len(actions) else int(Action.KEEP)
         off_road = a in LANE_SHIFT and not 0 <= s.ego_lane + LANE_SHIFT[a] < N_LANES
-        nxt, outcome = step_scalar(s, a, seed)
+        nxt, outcome = step_scalar(s, a, seed, traffic)
         if outcome == StepOutcome.RUNNING:  # entries after the run's end do not matter
             run.entries.extend((s.t, j) for j in range(MAX_CARS) if _entered(s, nxt, j))
         run.steps = k + 1
@@ -429,7 +443,8 @@ class HighwayEnvScene:
         return StepOutcome.RUNNING, None, entered
 
     def _traffic_rules(self) -> list[int]:
-        """End of a step: departures at cell 100, then the seeded re-entries at cell 0."""
+        """End of a step: departures at cell 100, then the seeded re-entries (at cell 0, or
+        at the drawn cell under stochastic traffic)."""
         for j, car in list(self.cars.items()):
             if round(self.tr.cell_of(float(car.position[0]))) >= ROAD_LENGTH:
                 self.road.vehicles.remove(car)
@@ -437,6 +452,17 @@ class HighwayEnvScene:
                 self.status[j] = WAITING
         ego_cell = round(self.ego_cell)
         entered = []
+        if self.tr.traffic == TRAFFIC_STOCHASTIC:
+            ego_speed = MIN_SPEED + int(self.ego.speed_index)
+            for j in range(MAX_CARS):
+                if self.status[j] != WAITING:
+                    continue
+                c = reentry_cell(self.seed, self.t, j)
+                if stochastic_entry_allowed(ego_cell, ego_speed, self.speed[j], c):
+                    self._spawn(j, self.lane[j], float(c))
+                    entered.append(j)
+            self.t += 1
+            return entered
         for j in range(MAX_CARS):
             if (
                 self.status[j] == WAITING

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -115,15 +116,18 @@ def crosscheck(
     from pifuzz_dsl.engine.adapter import CandidateRejected
     from pifuzz_dsl.policies import PolicyLoadError, load_policy
 
-    adapter = HighwayAdapter()
-    try:
-        loaded = load_policy(str(policy_path), adapter.observation_space, adapter.action_space)
-    except PolicyLoadError as err:
-        raise _fail(str(err)) from None
     try:
         compiled = compile_file(SPEC)
     except (CompileError, OSError) as err:
         raise _fail(f"{SPEC}: cannot compile ({err})") from None
+    # the spec's traffic law (Highway-v1's stochastic re-entry), in both simulators
+    traffic = str(compiled.adapter_kwargs.get("traffic", "entry"))
+    adapter = HighwayAdapter(traffic=traffic)
+    tr = replace(DEFAULT, traffic=traffic)
+    try:
+        loaded = load_policy(str(policy_path), adapter.observation_space, adapter.action_space)
+    except PolicyLoadError as err:
+        raise _fail(str(err)) from None
     ops = [op for op in compiled.relaxations if op.name == RELAXATION]
     if not ops:
         raise _fail(f"{SPEC}: no relaxation named {RELAXATION}")
@@ -140,7 +144,7 @@ def crosscheck(
             return None
 
     rng = np.random.default_rng(seed)
-    cases = cc.sample_cases(n, rng, pool_records, loaded.act)
+    cases = cc.sample_cases(n, rng, pool_records, loaded.act, traffic)
     policy_runs = adapter.rollout_batch([c.state for c in cases], [c.seed for c in cases],
                                         loaded.act)
     jobs = cc.sequences_for(cases, rng, [r.actions for r in policy_runs])
@@ -159,12 +163,12 @@ def crosscheck(
     with progress:
         task = progress.add_task("cross-checking", total=len(jobs), note="")
         for case, kind, actions in jobs:
-            comparisons.append(cc.compare(case, kind, actions, DEFAULT))
+            comparisons.append(cc.compare(case, kind, actions, tr))
             disagree = sum(not c.agree for c in comparisons)
             progress.update(task, advance=1, note=f"{disagree} disagree")
         pairs = progress.add_task("consistency", total=len(cases), note="")
         consistency = cc.check_consistency(
-            comparisons, relax, rng, DEFAULT,
+            comparisons, relax, rng, tr,
             on_pair=lambda: progress.update(pairs, advance=1),
         )
 
@@ -181,7 +185,7 @@ def crosscheck(
         "sources": ", ".join(f"{v} {k}" for k, v in sources.items()),
         "pool": str(pool) if pool is not None else None,
         "policy": {"source": str(policy_path), "sha256": loaded.sha256},
-        "transcription": DEFAULT.to_json(),
+        "transcription": tr.to_json(),
         "highway_env_version": version("highway-env"),
         **summary,
         "class_descriptions": cc.CLASSES,
@@ -192,7 +196,7 @@ def crosscheck(
         out.mkdir(parents=True, exist_ok=True)
         figure = None
         if figures:
-            draw_cases(pick_cases(disagreements, figures), out / FIGURE_FILE, DEFAULT)
+            draw_cases(pick_cases(disagreements, figures), out / FIGURE_FILE, tr)
             figure = FIGURE_FILE
         data["elapsed_s"] = round(time.perf_counter() - started, 2)
         _write(out / JSON_FILE, json.dumps(data, indent=2, sort_keys=True) + "\n")
