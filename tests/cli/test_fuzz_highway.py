@@ -18,7 +18,7 @@ from pifuzz_dsl.engine.oracles import REGISTRY
 from pifuzz_dsl.engine.store import load_campaign
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = ROOT / "specs" / "highway.relax"
+SPEC = ROOT / "specs" / "highway_v0.relax"  # v0 traffic: the weak DQN was trained on it
 WEAK_DQN = ROOT / "tests" / "fixtures" / "policies" / "highway_dqn_50k.zip"
 POOL = "25"
 SEED = "3"

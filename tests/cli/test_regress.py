@@ -22,9 +22,9 @@ from pifuzz_dsl.cli.main import app
 from tests.fixtures.highway_campaigns import fuzz_weak_highway
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = ROOT / "specs" / "highway.relax"
+SPEC = ROOT / "specs" / "highway_v0.relax"  # v0 traffic: the weak DQN was trained on it
 WEAK_DQN = ROOT / "tests" / "fixtures" / "policies" / "highway_dqn_50k.zip"
-SHIPPED_DQN = ROOT / "policies" / "highway_dqn.zip"
+SHIPPED_DQN = ROOT / "policies" / "highway_dqn_v0.zip"
 PLANTED = ROOT / "tests" / "fixtures" / "policies" / "highway_planted.py"
 CARTPOLE = ROOT / "tests" / "fixtures" / "policies" / "cartpole_dqn.zip"
 TIMING = ("seconds", "seconds_per_pool_state", "workers")

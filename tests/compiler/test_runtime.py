@@ -30,9 +30,9 @@ def highway():
 
 def test_binding_and_settings(highway):
     assert highway.domain == "highway"
-    assert highway.env_id == "pifuzz/Highway-v0"
+    assert highway.env_id == "pifuzz/Highway-v1"
     assert highway.adapter == "envs.highway.adapter:HighwayAdapter"
-    assert highway.adapter_kwargs == {}
+    assert highway.adapter_kwargs == {"traffic": "stochastic"}
     assert highway.policy == "policies/highway_dqn.zip"
     s = highway.settings
     assert (s.inc_prob, s.pol_prob, s.div_thresh, s.walk_length) == (0.8, 0.2, 3.6, 3)

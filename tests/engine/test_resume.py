@@ -103,7 +103,7 @@ def test_resume_of_a_finished_campaign_grows_it(uninterrupted: tuple[Path, dict]
 
 # -- real processes, real SIGKILLs ------------------------------------------------------
 
-SPEC = ROOT / "specs" / "highway.relax"
+SPEC = ROOT / "specs" / "highway_v0.relax"  # v0 traffic: the weak DQN was trained on it
 WEAK_DQN = ROOT / "tests" / "fixtures" / "policies" / "highway_dqn_50k.zip"
 POOL = 20
 ORACLES = "failureseedbug,mmseedbugbasic,mmseedbugext,perfectseedbug"

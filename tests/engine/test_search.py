@@ -23,7 +23,7 @@ from tests.fixtures.highway_campaigns import fuzz_weak_highway
 from tests.fixtures.toy_domain import ToyAdapter
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = ROOT / "specs" / "highway.relax"
+SPEC = ROOT / "specs" / "highway_v0.relax"  # v0 traffic: the weak DQN was trained on it
 WEAK_DQN = ROOT / "tests" / "fixtures" / "policies" / "highway_dqn_50k.zip"
 
 

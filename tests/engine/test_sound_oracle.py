@@ -30,7 +30,7 @@ from pifuzz_dsl.engine.store import CampaignStore, read_jsonl
 from pifuzz_dsl.policies import load_policy
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = ROOT / "specs" / "highway.relax"
+SPEC = ROOT / "specs" / "highway_v0.relax"  # v0 traffic: the weak DQN was trained on it
 WEAK_DQN = ROOT / "tests" / "fixtures" / "policies" / "highway_dqn_50k.zip"
 POOL, SEED = 20, 3
 

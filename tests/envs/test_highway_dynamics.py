@@ -6,6 +6,8 @@ import itertools
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from envs.highway.dynamics import (
     EMPTY,
@@ -19,17 +21,22 @@ from envs.highway.dynamics import (
     REACH,
     START_CELL,
     START_CLEAR,
+    TRAFFIC_STOCHASTIC,
     WAITING,
     Action,
     HighwayState,
     StateBatch,
     StepOutcome,
+    ahead_gap,
+    crash_scalar,
     entry_guard,
+    entry_table,
     entry_uniform,
     entry_uniform_batch,
     first_contact,
     make_state,
     random_initial_state,
+    reentry_cell,
     step_batch,
     step_scalar,
 )
@@ -264,3 +271,156 @@ def test_a_batched_step_is_the_scalar_step_for_every_action() -> None:
         assert nxt.state(i) == expected and codes[i] == outcome, (s, a)
         outcomes.add(outcome)
     assert outcomes == set(StepOutcome)
+
+
+# -- stochastic traffic (pifuzz/Highway-v1) ------------------------------------------------
+
+STOCH = TRAFFIC_STOCHASTIC
+
+
+@st.composite
+def highway_states(draw: st.DrawFn) -> HighwayState:
+    """Any valid state: the agent anywhere, up to MAX_CARS cars of any lane and speed on
+    the road (stacked cells included, as re-entry can make them), some of them waiting."""
+    ego = (draw(st.integers(0, 1)), draw(st.integers(0, 99)), draw(st.integers(2, 4)))
+    car = st.tuples(st.integers(0, 1), st.integers(0, 99), st.integers(1, 5)).filter(
+        lambda c: (c[0], c[1]) != (ego[0], ego[1]))
+    cars = draw(st.lists(car, max_size=12))
+    waiting = draw(st.lists(st.tuples(st.integers(0, 1), st.integers(1, 5)),
+                            max_size=MAX_CARS - len(cars)))
+    return make_state(ego, cars, waiting, t=draw(st.integers(0, 60)))
+
+
+SEEDS = st.integers(0, 2**64 - 1)
+ACTIONS = st.lists(st.sampled_from([int(a) for a in Action]), min_size=1, max_size=40)
+
+
+def _run(s: HighwayState, actions: list[int], seed: int, traffic: str) -> list[HighwayState]:
+    out = [s]
+    for a in actions:
+        s, _ = step_scalar(s, a, seed, traffic)  # past a crash too: compare traffic only
+        out.append(s)
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(states=st.lists(highway_states(), min_size=1, max_size=8), seed=SEEDS,
+       actions=st.lists(st.sampled_from([int(a) for a in Action]), min_size=8, max_size=8))
+def test_stochastic_batched_step_is_the_scalar_step(
+    states: list[HighwayState], seed: int, actions: list[int]
+) -> None:
+    """Bit for bit, step after step (runs stepped past their end included)."""
+    seeds = np.array([seed ^ i for i in range(len(states))], dtype=np.uint64)
+    batch = StateBatch.from_states(states)
+    scalar = list(states)
+    for a in actions:
+        acts = np.full(len(states), a)
+        batch, codes = step_batch(batch, acts, seeds, STOCH)
+        for i, s in enumerate(scalar):
+            scalar[i], outcome = step_scalar(s, a, int(seeds[i]), STOCH)
+            assert batch.state(i) == scalar[i] and codes[i] == outcome
+
+
+@settings(max_examples=120, deadline=None)
+@given(s=highway_states(), seed=SEEDS, actions=ACTIONS, data=st.data())
+def test_stochastic_removing_a_car_leaves_every_other_car_identical(
+    s: HighwayState, seed: int, actions: list[int], data: st.DataObject
+) -> None:
+    """A car's re-entries depend on its own slot's draws and the agent only: the relaxed
+    state's traffic is the base traffic minus one car, at every step (so a winning action
+    sequence of the harder state wins the easier one)."""
+    occupied = [j for j in range(MAX_CARS) if s.status[j] != EMPTY]
+    assume(occupied)
+    j = data.draw(st.sampled_from(occupied))
+    base = _run(s, actions, seed, STOCH)
+    relaxed = _run(_remove_slot(s, j), actions, seed, STOCH)
+    for a, b in zip(base, relaxed, strict=True):
+        assert (a.ego_lane, a.ego_cell, a.ego_speed, a.t) == (b.ego_lane, b.ego_cell,
+                                                              b.ego_speed, b.t)
+        assert b.status[j] == EMPTY
+        for k in range(MAX_CARS):
+            if k != j:
+                assert (a.status[k], a.lane[k], a.cell[k], a.speed[k]) == (
+                    b.status[k], b.lane[k], b.cell[k], b.speed[k])
+
+
+@settings(max_examples=200, deadline=None)
+@given(s=highway_states(), seed=SEEDS, action=st.sampled_from([int(a) for a in Action]))
+def test_stochastic_entries_stay_out_of_the_exclusion_zone(
+    s: HighwayState, seed: int, action: int
+) -> None:
+    """An entering car lands at its slot's drawn cell, never on the agent's cell, never
+    ahead of it closer than the brakeable gap, and a fast one behind never where a
+    full-speed agent alone on the road would be caught."""
+    nxt, _ = step_scalar(s, action, seed, STOCH)
+    for j in range(MAX_CARS):
+        if not (s.status[j] != EMPTY and nxt.status[j] == ON and (
+                s.status[j] == WAITING or s.cell[j] + s.speed[j] + 1 >= 100)):
+            continue
+        c, e = nxt.cell[j], nxt.ego_cell
+        assert c == reentry_cell(seed, s.t, j)
+        assert c != e
+        if c > e:
+            assert c - e >= ahead_gap(nxt.ego_speed)
+        else:
+            alone = make_state((nxt.lane[j], min(e, 99), nxt.ego_speed),
+                               [(nxt.lane[j], c, nxt.speed[j])]) if e < 100 else None
+            outcome = StepOutcome.RUNNING
+            while alone is not None and outcome == StepOutcome.RUNNING:
+                alone, outcome = step_scalar(alone, Action.SPEED_UP, seed, STOCH)
+                # later entries of this car are judged when they happen; keep it gone
+                alone = _remove_slot(alone, 0) if alone.status[0] != ON else alone
+            assert outcome != StepOutcome.CRASH, (c, e, nxt.ego_speed, nxt.speed[j])
+
+
+def test_the_entry_table_is_the_scalar_chase() -> None:
+    """``entry_table`` (built with numpy) against a chase stepped with ``crash_scalar``."""
+    table = entry_table()
+    rng = np.random.default_rng(5)
+    for _ in range(3000):
+        v, w = int(rng.integers(2, 5)), int(rng.integers(1, 6))
+        e, c = int(rng.integers(0, 105)), int(rng.integers(0, 100))
+        if c > e:
+            expected = c - e >= ahead_gap(v)
+        elif c == e:
+            expected = False
+        else:
+            a, b, speed, caught = e, c, v, False
+            while a < 100 and b < 100 and not caught:
+                speed = min(speed + 1, 4)
+                caught = crash_scalar(a, 0, 0, speed, [(0, b, w)])
+                a, b = a + speed + 1, b + w + 1
+            expected = not caught
+        assert bool(table[v, w, e, c]) == expected, (v, w, e, c)
+    # slow cars may enter anywhere behind; a fast car needs the agent ≥ 19 cells from it
+    assert table[2, 1, 50, :50].all()
+    assert not table[2, 5, 18, 0] and table[2, 5, 19, 0]
+
+
+def test_stochastic_entries_land_anywhere_allowed_ahead_included() -> None:
+    """One waiting slow car, many seeds: it enters at once unless its cell is excluded,
+    at every allowed cell (ahead of the agent too) about equally often."""
+    s = make_state((1, 30, 2), [], waiting=[(1, 1)])
+    cells = []
+    for seed in range(20_000):
+        nxt, _ = step_scalar(s, Action.KEEP, seed, STOCH)
+        if nxt.status[0] == ON:
+            cells.append(nxt.cell[0])
+        else:
+            assert nxt.status[0] == WAITING and not entry_table()[2, 1, 33,
+                                                                   reentry_cell(seed, 0, 0)]
+    allowed = [c for c in range(100) if entry_table()[2, 1, 33, c]]
+    counts = np.bincount(cells, minlength=100)
+    assert set(np.nonzero(counts)[0]) == set(allowed)
+    assert any(c > 33 for c in allowed)
+    expected = 20_000 / 100
+    assert np.all(np.abs(counts[allowed] - expected) < 5 * np.sqrt(expected))
+
+
+def test_unknown_traffic_is_a_clear_error() -> None:
+    s = make_state((1, 20, 2), [])
+    with pytest.raises(ValueError, match="traffic must be one of"):
+        step_scalar(s, Action.KEEP, 0, "chaotic")
+    with pytest.raises(ValueError, match="traffic must be one of"):
+        step_batch(StateBatch.from_states([s]), np.array([0]), np.array([0], np.uint64),
+                   "chaotic")
