@@ -141,3 +141,15 @@ def test_two_spec_folders_with_the_same_module_names_share_nothing(tmp_path: Pat
                                                           ).resolve()
         assert adapter.schema is schema_module.SCHEMA
     assert "toyenv" not in sys.modules and "toyenv.schema" not in sys.modules
+
+
+def test_resume_and_regress_run_from_a_fourth_folder(campaign: dict[str, Path]) -> None:
+    """Last (it grows the campaign): the record alone brings back the spec's folder."""
+    fourth = campaign["base"] / "fourth"
+    fourth.mkdir(exist_ok=True)
+    # its own policy: every bug still fails (exit 1), and nothing new fails
+    regress = run(fourth, "regress", campaign["out"], code=1)
+    assert "0 fixed" in regress and "0 new failures" in regress, regress
+    run(fourth, "fuzz", "--resume", campaign["out"], "--pool-size", "14", "--quiet")
+    pool = (campaign["out"] / "pool.jsonl").read_text().splitlines()
+    assert len(pool) == 14
