@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,50 +53,53 @@ def show(path: Path) -> str:
     return out
 
 
-def _leaves(value: Any, t: Any, path: Path) -> Iterator[tuple[Path, Any]]:
-    """Every scalar of ``value`` (shaped by type ``t``) with its path and type."""
-    if isinstance(t, (IntType, FloatType, BoolType)):
-        yield path, t
-    elif isinstance(t, RecordType):
-        if isinstance(value, dict):
+@dataclass(frozen=True)
+class Node:
+    """One place of a view: its path and type, whether a read-only mark covers it (its
+    own or a container's), and whether that mark binds: a read-only field of an element
+    of a set without identity does not, since editing such an element makes it another
+    element (removed, and a new one added), and a new element's fields are the view's."""
+
+    path: Path
+    type: Any
+    readonly: bool
+    binding: bool
+    in_set: bool
+    """It lies inside an element of a set."""
+
+
+def nodes(view: dict[str, Any], schema: StateSchema) -> list[Node]:
+    """Every place of ``view`` the schema declares, parents before children."""
+    out: list[Node] = []
+
+    def walk(value: Any, t: Any, path: Path, marked: bool, free: bool, inside: bool) -> None:
+        marked = marked or is_readonly(t)
+        out.append(Node(path, t, marked, marked and not free, inside))
+        if isinstance(t, RecordType) and isinstance(value, dict):
             for name, sub in t.fields.items():
                 if name in value:
-                    yield from _leaves(value[name], sub, (*path, name))
-    elif isinstance(t, (ListType, SetType)) and isinstance(value, list):
-        for i, element in enumerate(value):
-            yield from _leaves(element, t.element, (*path, i))
+                    walk(value[name], sub, (*path, name), marked, free, inside)
+        elif isinstance(t, (ListType, SetType)) and isinstance(value, list):
+            in_set = isinstance(t, SetType)
+            inner_free = free or (in_set and identity_key(t, value) is None)
+            for i, element in enumerate(value):
+                walk(element, t.element, (*path, i), marked, inner_free, inside or in_set)
+
+    for name, t in schema.variables.items():
+        if name in view:
+            walk(view[name], t, (name,), False, False, False)
+    return out
 
 
 def leaves(view: dict[str, Any], schema: StateSchema) -> list[tuple[Path, Any]]:
     """The scalar leaves of ``view`` in schema order (``_`` keys are not leaves)."""
-    out: list[tuple[Path, Any]] = []
-    for name, t in schema.variables.items():
-        if name in view:
-            out.extend(_leaves(view[name], t, (name,)))
-    return out
+    return [(n.path, n.type) for n in nodes(view, schema)
+            if isinstance(n.type, (IntType, FloatType, BoolType))]
 
 
 def sets(view: dict[str, Any], schema: StateSchema) -> list[tuple[Path, SetType]]:
     """The set-typed values of ``view`` (at any depth), with their paths."""
-    found: list[tuple[Path, SetType]] = []
-
-    def walk(value: Any, t: Any, path: Path) -> None:
-        if isinstance(t, SetType) and isinstance(value, list):
-            found.append((path, t))
-            for i, element in enumerate(value):
-                walk(element, t.element, (*path, i))
-        elif isinstance(t, ListType) and isinstance(value, list):
-            for i, element in enumerate(value):
-                walk(element, t.element, (*path, i))
-        elif isinstance(t, RecordType) and isinstance(value, dict):
-            for name, sub in t.fields.items():
-                if name in value:
-                    walk(value[name], sub, (*path, name))
-
-    for name, t in schema.variables.items():
-        if name in view:
-            walk(view[name], t, (name,))
-    return found
+    return [(n.path, n.type) for n in nodes(view, schema) if isinstance(n.type, SetType)]
 
 
 def get(view: Any, path: Path) -> Any:
@@ -118,26 +120,9 @@ def is_readonly(t: Any) -> bool:
 
 
 def readonly_paths(view: dict[str, Any], schema: StateSchema) -> list[Path]:
-    """Leaves that are read-only themselves or lie inside a read-only record or list."""
-    out: list[Path] = []
-
-    def walk(value: Any, t: Any, path: Path, inherited: bool) -> None:
-        marked = inherited or is_readonly(t)
-        if isinstance(t, (IntType, FloatType, BoolType)):
-            if marked:
-                out.append(path)
-        elif isinstance(t, RecordType) and isinstance(value, dict):
-            for name, sub in t.fields.items():
-                if name in value:
-                    walk(value[name], sub, (*path, name), marked)
-        elif isinstance(t, (ListType, SetType)) and isinstance(value, list):
-            for i, element in enumerate(value):
-                walk(element, t.element, (*path, i), marked)
-
-    for name, t in schema.variables.items():
-        if name in view:
-            walk(view[name], t, (name,), False)
-    return out
+    """Scalar leaves whose read-only mark binds (see `Node`): changing one must be refused."""
+    return [n.path for n in nodes(view, schema) if n.binding
+            and isinstance(n.type, (IntType, FloatType, BoolType))]
 
 
 # -- values ------------------------------------------------------------------------------
@@ -182,16 +167,43 @@ def outside_values(t: Any) -> list[tuple[Any, str]]:
     ]
 
 
-def random_of(t: Any, rng: np.random.Generator) -> Any:
-    """A whole value of any type ``t`` drawn from the schema (sets of random size)."""
+def _declared_identity(t: SetType) -> str | None:
+    """The set's identity when it is a declared (int) field of its elements."""
+    key = getattr(t, "identity", None)
+    return key if isinstance(key, str) and key in t.element.fields else None
+
+
+def new_elements(t: SetType, existing: list[Any], count: int,
+                 rng: np.random.Generator) -> list[Any]:
+    """Up to ``count`` elements drawn from ``t``'s element type, as an operation adds
+    them: no ``_`` keys, and a declared identity that no element of ``existing`` (nor
+    another new one) has; fewer when the identity's range runs out."""
+    out = [random_of(t.element, rng) for _ in range(count)]
+    key = _declared_identity(t)
+    if key is None:
+        return out
+    ident = t.element.fields[key]
+    used = {e.get(key) for e in existing if isinstance(e, dict)}
+    free = [i for i in range(int(ident.lo), int(ident.hi) + 1) if i not in used]
+    picks = rng.permutation(len(free)).tolist()[:count]
+    for element, i in zip(out, picks, strict=False):
+        element[key] = free[i]
+    return out[: len(picks)]
+
+
+def random_of(t: Any, rng: np.random.Generator, like: Any = None) -> Any:
+    """A whole value of any type ``t`` drawn from the schema (sets of random size, their
+    elements new to ``like``, the value it replaces)."""
     if isinstance(t, (IntType, FloatType, BoolType)):
         return random_value(t, rng)
     if isinstance(t, RecordType):
-        return {name: random_of(sub, rng) for name, sub in t.fields.items()}
+        return {name: random_of(sub, rng, like.get(name) if isinstance(like, dict) else None)
+                for name, sub in t.fields.items()}
     if isinstance(t, ListType):
-        return [random_of(t.element, rng) for _ in range(t.length)]
+        return [random_of(t.element, rng, like[i] if isinstance(like, list)
+                          and i < len(like) else None) for i in range(t.length)]
     size = int(rng.integers(0, t.max_size + 1))
-    return [random_of(t.element, rng) for _ in range(size)]
+    return new_elements(t, like if isinstance(like, list) else [], size, rng)
 
 
 def _fmt(value: Any) -> str:
@@ -201,34 +213,45 @@ def _fmt(value: Any) -> str:
 # -- edits the schema admits -------------------------------------------------------------
 
 
-def _writable(view: dict[str, Any], schema: StateSchema) -> list[tuple[Path, Any]]:
-    ro = set(readonly_paths(view, schema))
-    return [(p, t) for p, t in leaves(view, schema) if p not in ro]
+def _identity_leaves(view: dict[str, Any], schema: StateSchema) -> set[Path]:
+    out: set[Path] = set()
+    for path, t in sets(view, schema):
+        key = _declared_identity(t)
+        if key is not None:
+            out.update((*path, i, key) for i in range(len(get(view, path))))
+    return out
 
 
 def resized(view: dict[str, Any], path: Path, t: SetType, size: int,
             rng: np.random.Generator) -> Edit:
     """``view`` with the set at ``path`` holding ``size`` elements: kept ones chosen at
-    random (in their order, with their ``_`` keys), new ones drawn from the schema."""
+    random (in their order, with their ``_`` keys), new ones drawn as `new_elements`."""
     out = copy.deepcopy(view)
     elements = get(out, path)
     if size <= len(elements):
         keep = sorted(rng.choice(len(elements), size=size, replace=False).tolist())
         new = [elements[i] for i in keep]
     else:
-        new = elements + [random_of(t.element, rng) for _ in range(size - len(elements))]
+        new = elements + new_elements(t, elements, size - len(elements), rng)
     put(out, path, new)
-    return Edit(out, f"{show(path)} resized from {len(elements)} to {size} elements")
+    return Edit(out, f"{show(path)} resized from {len(elements)} to {len(new)} elements")
 
 
 def admitted_edits(view: dict[str, Any], schema: StateSchema, n: int,
                    rng: np.random.Generator) -> list[Edit]:
     """``n`` views the schema admits, made from ``view`` in turn by: one value set at
     random, one value set to a bound, a set resized (sizes 0, its capacity, then random),
-    and a whole view drawn from the schema (the last keeps ``view``'s read-only values)."""
+    and a whole view drawn from the schema. Nothing read-only changes (a whole view keeps
+    ``view``'s read-only values; its set elements are new ones) and no element's declared
+    identity is edited."""
     edits: list[Edit] = []
-    writable = _writable(view, schema)
-    collections = [(p, t) for p, t in sets(view, schema) if not is_readonly(t)]
+    everything = nodes(view, schema)
+    identities = _identity_leaves(view, schema)
+    writable = [(x.path, x.type) for x in everything if not x.readonly
+                and x.path not in identities and isinstance(x.type, (IntType, FloatType,
+                                                                    BoolType))]
+    collections = [(x.path, x.type) for x in everything
+                   if isinstance(x.type, SetType) and not x.readonly]
     sizes: dict[Path, list[int]] = {p: [0, t.max_size] for p, t in collections}
     for k in range(n):
         kind = k % 4
@@ -249,17 +272,25 @@ def admitted_edits(view: dict[str, Any], schema: StateSchema, n: int,
             size = queue.pop(0) if queue else int(rng.integers(0, t.max_size + 1))
             edits.append(resized(view, path, t, size, rng))
         else:
-            drawn = {name: random_of(t, rng) for name, t in schema.variables.items()}
-            for path in readonly_paths(view, schema):
-                try:
-                    put(drawn, path, get(view, path))
-                except (KeyError, IndexError, TypeError):
-                    continue  # the drawn set is smaller: the read-only value has no place
-            for name, value in view.items():
-                if name not in drawn:
-                    drawn[name] = copy.deepcopy(value)  # variables the schema does not declare
-            edits.append(Edit(drawn, "a whole view drawn from the schema"))
+            edits.append(_drawn(view, schema, everything, rng))
     return edits
+
+
+def _drawn(view: dict[str, Any], schema: StateSchema, everything: list[Node],
+           rng: np.random.Generator) -> Edit:
+    drawn = {name: random_of(t, rng, view.get(name)) for name, t in schema.variables.items()}
+    copied: list[Path] = []
+    for x in everything:  # parents first: copy the outermost read-only value outside sets
+        if not x.binding or x.in_set:
+            continue
+        if any(x.path[: len(c)] == c for c in copied):
+            continue
+        put(drawn, x.path, copy.deepcopy(get(view, x.path)))
+        copied.append(x.path)
+    for name, value in view.items():
+        if name not in drawn:
+            drawn[name] = copy.deepcopy(value)  # variables the schema does not declare
+    return Edit(drawn, "a whole view drawn from the schema")
 
 
 # -- edits that leave the schema ---------------------------------------------------------
@@ -268,11 +299,13 @@ def admitted_edits(view: dict[str, Any], schema: StateSchema, n: int,
 def outside_edits(view: dict[str, Any], schema: StateSchema, n: int,
                   rng: np.random.Generator) -> list[Edit]:
     """Up to ``n`` views outside the schema: a number past a bound or not finite, a set
-    one over its capacity, a read-only value changed (within its bounds)."""
+    one over its capacity, a read-only value changed (within its bounds), a read-only
+    set resized."""
     candidates: list[Edit] = []
-    for path, t in sets(view, schema):
-        if len(get(view, path)) <= t.max_size:
-            candidates.append(_over_capacity(view, path, t, rng))
+    everything = nodes(view, schema)
+    for x in everything:
+        if isinstance(x.type, SetType) and len(get(view, x.path)) <= x.type.max_size:
+            candidates.append(_over_capacity(view, x.path, x.type, rng))
     all_leaves = leaves(view, schema)
     order = rng.permutation(len(all_leaves)).tolist() if all_leaves else []
     for i in order[: max(1, n)]:
@@ -281,17 +314,27 @@ def outside_edits(view: dict[str, Any], schema: StateSchema, n: int,
             out = copy.deepcopy(view)
             put(out, path, value)
             candidates.append(Edit(out, f"{show(path)} = {_fmt(value)} ({how})"))
-    for path in readonly_paths(view, schema)[:n]:
-        t = _type_at(schema, path)
-        current = get(view, path)
-        value = boundary_value(t, current, rng) if t is not None else current
-        if value == current and t is not None and not isinstance(t, BoolType):
-            value = t.hi if current != t.hi else t.lo
-        if value == current:
+    identities = _identity_leaves(view, schema)  # a new identity is another element
+    for x in everything:
+        if not x.binding or x.path in identities:
+            continue
+        if isinstance(x.type, SetType):
+            size = len(get(view, x.path))
+            target = size - 1 if size else 1
+            if target <= x.type.max_size:
+                edit = resized(view, x.path, x.type, target, rng)
+                if len(get(edit.view, x.path)) != size:
+                    candidates.append(Edit(edit.view, f"{edit.what} (read-only)"))
+            continue
+        if not isinstance(x.type, (IntType, FloatType, BoolType)):
+            continue
+        current = get(view, x.path)
+        value = _another(x.type, current)
+        if value is None:
             continue
         out = copy.deepcopy(view)
-        put(out, path, value)
-        candidates.append(Edit(out, f"{show(path)} = {_fmt(value)} (read-only, changed)"))
+        put(out, x.path, value)
+        candidates.append(Edit(out, f"{show(x.path)} = {_fmt(value)} (read-only, changed)"))
     if len(candidates) <= n:
         return candidates
     # Keep every kind represented: capacity and read-only edits first, then numbers.
@@ -301,26 +344,27 @@ def outside_edits(view: dict[str, Any], schema: StateSchema, n: int,
     return head[:n] + [rest[i] for i in sorted(picked)]
 
 
+def _another(t: Any, current: Any) -> Any:
+    """A value of ``t`` other than ``current``, within its bounds (None: there is none)."""
+    if isinstance(t, BoolType):
+        return not bool(current)
+    for value in (t.hi, t.lo, (t.lo + t.hi) / 2):
+        value = int(value) if isinstance(t, IntType) else float(value)
+        if value != current:
+            return value
+    return None
+
+
 def _over_capacity(view: dict[str, Any], path: Path, t: SetType,
                    rng: np.random.Generator) -> Edit:
     out = copy.deepcopy(view)
     elements = get(out, path)
-    extra = [random_of(t.element, rng) for _ in range(t.max_size + 1 - len(elements))]
+    count = t.max_size + 1 - len(elements)
+    extra = new_elements(t, elements, count, rng)
+    extra += [random_of(t.element, rng) for _ in range(count - len(extra))]  # ids ran out
     put(out, path, elements + extra)
     return Edit(out, f"{show(path)} holds {t.max_size + 1} elements (over its capacity "
                      f"{t.max_size})")
-
-
-def _type_at(schema: StateSchema, path: Path) -> Any:
-    t: Any = schema.variables.get(str(path[0]))
-    for part in path[1:]:
-        if isinstance(t, RecordType) and isinstance(part, str):
-            t = t.fields.get(part)
-        elif isinstance(t, (ListType, SetType)) and isinstance(part, int):
-            t = t.element
-        else:
-            return None
-    return t
 
 
 # -- following a set's elements across steps ---------------------------------------------

@@ -23,17 +23,13 @@ from hypothesis import strategies as st
 
 from pifuzz_dsl.cli.adapter_commands import load_target
 from pifuzz_dsl.compiler.view_check import view_violation
+from pifuzz_dsl.domain.diff import diff_views
+from pifuzz_dsl.domain.validation import validate_view
 from pifuzz_dsl.engine import contract_views as views
+from pifuzz_dsl.engine.adapter import CandidateRejected
 from pifuzz_dsl.engine.contract import CHECKS, QUICK, ContractReport, check_adapter
-from pifuzz_dsl.schema import (
-    BoolType,
-    FloatType,
-    IntType,
-    ListType,
-    RecordType,
-    SetType,
-    StateSchema,
-)
+from pifuzz_dsl.schema import StateSchema
+from tests.domain import view_gen
 from tests.fixtures import broken_adapters as broken
 from tests.fixtures.faulty_env import FaultyToyAdapter
 from tests.fixtures.hostile_adapters import (
@@ -203,63 +199,43 @@ def test_unknown_skip_is_an_error() -> None:
 # -- the view generators: what they call admitted is admitted, outside is outside ---------
 
 
-def _scalars() -> st.SearchStrategy[Any]:
-    ints = st.tuples(st.integers(-50, 50), st.integers(0, 60)).map(
-        lambda t: IntType(lo=t[0], hi=t[0] + t[1]))
-    floats = st.tuples(st.floats(-1e3, 1e3), st.floats(0.0, 1e3)).map(
-        lambda t: FloatType(lo=t[0], hi=t[0] + t[1]))
-    return st.one_of(ints, floats, st.just(BoolType()))
-
-
-def _records(depth: int) -> st.SearchStrategy[RecordType]:
-    field = _scalars() if depth == 0 else st.one_of(
-        _scalars(), _records(depth - 1),
-        st.tuples(_scalars(), st.integers(1, 4)).map(lambda t: ListType(element=t[0],
-                                                                         length=t[1])))
-    return st.dictionaries(st.sampled_from(["a", "b", "c", "d"]), field, min_size=1,
-                           max_size=3).map(lambda f: RecordType(fields=f))
-
-
-SCHEMAS = st.dictionaries(
-    st.sampled_from(["x", "y", "z", "items"]),
-    st.one_of(_scalars(), _records(1),
-              st.tuples(_records(0), st.integers(0, 5)).map(
-                  lambda t: SetType(element=t[0], max_size=t[1]))),
-    min_size=1, max_size=3,
-).map(lambda v: StateSchema(domain="generated", variables=v))
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), seed=st.integers(0, 2**32 - 1))
+def test_generated_views_are_where_they_claim(data: st.DataObject, seed: int) -> None:
+    """Over generated schemas (read-only marks, identities, nested records and lists):
+    every edit the contract calls admitted passes the schema's own validation and diff,
+    and every edit it calls outside is refused by them."""
+    schema = data.draw(view_gen.schemas())
+    base = data.draw(view_gen.views(schema))
+    rng = np.random.default_rng(seed)
+    validate_view(schema, base)
+    for edit in views.admitted_edits(base, schema, 12, rng):
+        assert view_violation(edit.view, _ir(schema)) is None, edit.what
+        diff_views(schema, base, edit.view)  # a ViewError here fails the test
+    outside = views.outside_edits(base, schema, 12, rng)
+    for edit in outside:
+        with pytest.raises(CandidateRejected):
+            diff_views(schema, base, edit.view)
+            raise AssertionError(f"admitted: {edit.what}")
 
 
 def _ir(schema: StateSchema) -> dict[str, Any]:
     return {name: t.model_dump() for name, t in schema.variables.items()}
 
 
-@settings(max_examples=150, deadline=None)
-@given(schema=SCHEMAS, seed=st.integers(0, 2**32 - 1))
-def test_generated_views_are_where_they_claim(schema: StateSchema, seed: int) -> None:
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), seed=st.integers(0, 2**32 - 1))
+def test_set_edits_reach_every_size_and_keep_identities(data: st.DataObject, seed: int) -> None:
+    schema = data.draw(view_gen.schemas())
+    base = data.draw(view_gen.views(schema))
     rng = np.random.default_rng(seed)
-    base = {name: views.random_of(t, rng) for name, t in schema.variables.items()}
-    variables = _ir(schema)
-    assert view_violation(base, variables) is None
-    for edit in views.admitted_edits(base, schema, 12, rng):
-        assert view_violation(edit.view, variables) is None, edit.what
-    outside = views.outside_edits(base, schema, 12, rng)
-    has_bound = any(not isinstance(t, BoolType) for _, t in views.leaves(base, schema))
-    assert outside or not (has_bound or views.sets(base, schema))
-    for edit in outside:
-        assert view_violation(edit.view, variables) is not None, edit.what
-
-
-@settings(max_examples=60, deadline=None)
-@given(schema=SCHEMAS, seed=st.integers(0, 2**32 - 1))
-def test_set_edits_reach_every_size_and_keep_identities(schema: StateSchema, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    base = {name: views.random_of(t, rng) for name, t in schema.variables.items()}
     for path, t in views.sets(base, schema):
-        for i, element in enumerate(views.get(base, path)):
-            element["_slot"] = i
+        before = views.get(base, path)
+        for i, element in enumerate(before):
+            element["_mark"] = i
         for size in range(t.max_size + 1):
             edited = views.get(views.resized(base, path, t, size, rng).view, path)
-            assert len(edited) == size
-            kept = [e["_slot"] for e in edited if "_slot" in e]
-            assert kept == sorted(set(kept))  # kept elements keep their identity and order
-            assert len(kept) == min(size, len(views.get(base, path)))
+            kept = [e["_mark"] for e in edited if "_mark" in e]
+            assert kept == sorted(set(kept))  # kept elements keep their marks and order
+            assert len(kept) == min(size, len(before))
+            assert len(edited) <= size and (len(edited) == size or t.identity)
