@@ -153,3 +153,27 @@ def test_resume_and_regress_run_from_a_fourth_folder(campaign: dict[str, Path]) 
     run(fourth, "fuzz", "--resume", campaign["out"], "--pool-size", "14", "--quiet")
     pool = (campaign["out"] / "pool.jsonl").read_text().splitlines()
     assert len(pool) == 14
+
+
+def test_a_campaign_recorded_before_spec_files_replays_as_it_did(tmp_path: Path) -> None:
+    """A campaign.json written before `trust.spec_files` existed (the only difference in
+    a spec-local campaign's records) by a user who set PYTHONPATH for the adapter's
+    plain imports of its siblings: replayed the same way, it still verifies."""
+    project = copy_project(tmp_path / "old_style")
+    adapter = project / "toyenv" / "adapter.py"
+    # before this change a sibling could be imported only by its plain name
+    adapter.write_text(adapter.read_text().replace("from .dynamics import",
+                                                   "from toyenv.dynamics import"))
+    out = tmp_path / "runs" / "old"
+    run(tmp_path, "fuzz", project / "corridor.relax", "--out", out, "--pool-size", "6",
+        "--seed", "4", "--oracle", "failureseedbug", "--quiet")
+    meta_path = out / "campaign.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["trust"]["spec_files"]
+    meta_path.write_text(json.dumps(meta, indent=2))
+    env = {**clean_env(), "PYTHONPATH": str(project)}
+    result = subprocess.run([str(PIFUZZ), "replay", str(out), "--all"], cwd=tmp_path,
+                            env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = next(line for line in result.stdout.splitlines() if "reproduced" in line)
+    assert " 0 failed, 0 not verifiable" in summary and not summary.startswith("0 of "), summary
