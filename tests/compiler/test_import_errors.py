@@ -165,3 +165,33 @@ def test_a_spec_of_its_own_state_keeps_its_parse_and_settings_errors(
     finally:
         spec.unlink()
     assert [d.code for d in diags] == ["RLX215", "RLX601"], diags
+
+
+def test_lint_compile_and_fuzz_report_the_same_root_cause(project: Path, tmp_path: Path) -> None:
+    """Not first at `fuzz`: lint, compile and fuzz each stop at the same RLX215, once."""
+    from typer.testing import CliRunner
+
+    from pifuzz_dsl.cli.main import app
+
+    text = (project / SPEC).read_text(encoding="utf-8")
+    spec = project / "cli_mutant.relax"
+    spec.write_text(text.replace(ADAPTER, "toyenv.adapter:ToyAdaptor"), encoding="utf-8")
+    try:
+        outputs = {}
+        for name, args, code in (
+                ("lint", ["lint", "--strict", str(spec)], 1),
+                ("compile", ["compile", str(spec), "-o", str(tmp_path / "x.json")], 1),
+                ("fuzz", ["fuzz", str(spec), "--out", str(tmp_path / "run"), "--pool-size",
+                          "1", "--quiet"], 2)):
+            result = CliRunner().invoke(app, args, env={"COLUMNS": "300"})
+            assert result.exit_code == code, (name, result.output)
+            assert "Traceback" not in result.output
+            outputs[name] = " ".join(result.output.split())
+    finally:
+        spec.unlink()
+    for name, output in outputs.items():
+        assert output.count("RLX215") == 1, (name, output)
+        assert "defines no `ToyAdaptor`" in output and "did you mean `ToyAdapter`?" in output, (
+            name, output)
+        assert "RLX201" not in output and "RLX105" not in output, (name, output)
+    assert not (tmp_path / "run").exists() and not (tmp_path / "x.json").exists()
