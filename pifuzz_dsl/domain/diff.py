@@ -86,7 +86,9 @@ class SetChange:
 @dataclass(frozen=True)
 class ViewDiff:
     """A validated difference between the view of a state (``old``) and a candidate's
-    (``new``). Both are private deep copies: read them, do not mutate them."""
+    (``new``). Nothing is copied (a diff is made for every candidate, and copies were
+    half its cost): ``old``, ``new`` and the elements listed are the views' own objects.
+    Read them; never mutate them (``old`` may be the adapter's cached view)."""
 
     old: View
     new: View
@@ -161,6 +163,8 @@ def _canonical(value: Any) -> str:
 def _same(a: Any, b: Any) -> bool:
     """Equality of leaves, with ``nan == nan`` (an unchanged NaN is not a change) and
     ``1 != True`` (a type change is a change)."""
+    if a == b and type(a) is type(b):
+        return True
     if type(a) is not type(b) and (isinstance(a, bool) or isinstance(b, bool)):
         return False
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
@@ -180,11 +184,20 @@ class _Differ:
         """Compare ``old`` and ``new`` (both valid for ``t``), collecting leaf changes in
         ``out`` (default: the view's) and set changes; ``ro``: inside a read-only mark."""
         ro = ro or t.readonly
+        kind = t.kind
+        if kind == "int" or kind == "float" or kind == "bool":  # the common case first
+            if not _same(old, new):
+                if ro:
+                    raise ViewError(format_path(steps), READ_ONLY)
+                (self.changes if out is None else out).append(
+                    Change(format_path(steps), steps, old, new))
+            return
         sink = self.changes if out is None else out
         if isinstance(t, RecordType):
             for name, sub in t.fields.items():
                 self.walk(old[name], new[name], sub, (*steps, name), ro, out)
-            _bookkeeping_kept(old, new, steps)
+            if len(old) > len(t.fields):
+                _bookkeeping_kept(old, new, steps)
         elif isinstance(t, ListType):
             for i, (a, b) in enumerate(zip(old, new, strict=True)):
                 self.walk(a, b, t.element, (*steps, i), ro, out)
@@ -201,10 +214,6 @@ class _Differ:
             change = self.set_change(old, new, t, steps, ro)
             if change is not None:
                 self.sets.append(change)
-        elif not _same(old, new):
-            if ro:
-                raise ViewError(format_path(steps), READ_ONLY)
-            sink.append(Change(format_path(steps), steps, old, new))
 
     def set_change(
         self, old: list[View], new: list[View], t: SetType, steps: tuple[Step, ...], ro: bool
@@ -242,7 +251,7 @@ class _Differ:
         ro = ro or t.element.readonly
         for i, e in enumerate(new):
             if key not in e:
-                added.append(copy.deepcopy(e))
+                added.append(e)
                 continue
             before = by_key.get(e[key])
             if before is None:
@@ -252,7 +261,7 @@ class _Differ:
                         f"{e[key]!r} is no element's identity in the state (a bookkeeping "
                         "key is the adapter's; an operation never creates one)",
                     )
-                added.append(copy.deepcopy(e))
+                added.append(e)
                 continue
             kept.add(e[key])
             fields: list[Change] = []
@@ -265,11 +274,11 @@ class _Differ:
                     raise ViewError(
                         format_path((*steps, i)) + _relative(err.path), err.problem
                     ) from None
-            _bookkeeping_kept(before, e, (*steps, i), skip=key)
+            if len(before) > len(t.element.fields) + (key not in t.element.fields):
+                _bookkeeping_kept(before, e, (*steps, i), skip=key)
             if fields:
-                changed.append(ElementChange(e[key], copy.deepcopy(before), copy.deepcopy(e),
-                                             tuple(fields)))
-        removed = [copy.deepcopy(e) for k, e in by_key.items() if k not in kept]
+                changed.append(ElementChange(e[key], before, e, tuple(fields)))
+        removed = [e for k, e in by_key.items() if k not in kept]
         return added, removed, changed
 
 
@@ -299,8 +308,8 @@ def _multiset_difference(old: list[View], new: list[View]) -> tuple[list[View], 
         if same:
             same.pop()
         else:
-            added.append(copy.deepcopy(e))
-    removed = [copy.deepcopy(e) for group in pending.values() for e in group]
+            added.append(e)
+    removed = [e for group in pending.values() for e in group]
     return added, removed
 
 
@@ -314,8 +323,7 @@ def diff_views(schema: StateSchema | dict[str, FieldType], old: View, new: View)
     for name, t in variables.items():
         differ.walk(old[name], new[name], t, (name,), False)
     _bookkeeping_kept(old, new, ())
-    return ViewDiff(copy.deepcopy(old), copy.deepcopy(new), tuple(differ.changes),
-                    tuple(differ.sets))
+    return ViewDiff(old, new, tuple(differ.changes), tuple(differ.sets))
 
 
 def iter_leaves(view: View, variables: dict[str, FieldType]) -> Iterator[tuple[str, Any]]:

@@ -24,7 +24,6 @@ from typing import Any
 
 from pifuzz_dsl.engine.adapter import CandidateRejected
 from pifuzz_dsl.schema import (
-    BoolType,
     FieldType,
     FloatType,
     IntType,
@@ -84,15 +83,18 @@ def _number(x: Any, t: IntType | FloatType, steps: tuple[Step, ...]) -> None:
 def _record(x: Any, t: RecordType, steps: tuple[Step, ...]) -> None:
     if not isinstance(x, dict):
         raise ViewError(format_path(steps), f"expected a record, found {type(x).__name__}")
-    for name, sub in t.fields.items():
+    fields = t.fields
+    for name, sub in fields.items():
         if name not in x:
             raise ViewError(format_path((*steps, name)), "is missing")
         check_value(x[name], sub, (*steps, name))
+    if len(x) == len(fields):  # every declared field is there: nothing else is
+        return
     for key in x:
-        if key not in t.fields and not is_bookkeeping(key):
+        if key not in fields and not is_bookkeeping(key):
             raise ViewError(
                 format_path((*steps, str(key))),
-                f"is not a field of this record (it has: {', '.join(t.fields) or 'none'})",
+                f"is not a field of this record (it has: {', '.join(fields) or 'none'})",
             )
 
 
@@ -120,11 +122,17 @@ def _set(x: list[Any], t: SetType, steps: tuple[Step, ...]) -> None:
 
 def check_value(x: Any, t: FieldType, steps: tuple[Step, ...]) -> None:
     """Raise `ViewError` where ``x`` breaks the field type ``t`` (found at ``steps``)."""
-    if isinstance(t, BoolType):
-        if not isinstance(x, bool):
+    kind = t.kind
+    if kind == "int" or kind == "float":
+        # the common case in one test per value (a view is checked for every candidate);
+        # anything else takes the full path, which says what is wrong
+        if (type(x) is int or (kind == "float" and type(x) is float and math.isfinite(x))) \
+                and t.lo <= x <= t.hi:  # type: ignore[union-attr]
+            return
+        _number(x, t, steps)  # type: ignore[arg-type]
+    elif kind == "bool":
+        if x is not True and x is not False:
             raise ViewError(format_path(steps), f"{x!r} is not a bool")
-    elif isinstance(t, (IntType, FloatType)):
-        _number(x, t, steps)
     elif isinstance(t, RecordType):
         _record(x, t, steps)
     elif isinstance(t, (ListType, SetType)):
