@@ -378,15 +378,16 @@ def _check_random_init(ctx: _Context) -> str:
 
 
 def _build_states(ctx: _Context) -> int:
-    """The test states: ``random_init`` draws, and where a random walk of 1..walk_steps
-    steps does not end the episode, the state it reaches (a state with a history, as the
-    fuzzer's pool holds). Returns how many were reached by walks."""
+    """The test states: ``random_init`` draws, and where a random walk of up to
+    ``walk_steps`` steps (fewer for later draws) does not end at once, the state it
+    reaches (a state with a history, as the fuzzer's pool holds). Returns how many were
+    reached by walks."""
     adapter = ctx.adapter
     states = [adapter.random_init(ctx.rng("init", k)) for k in range(ctx.budget.states)]
     labels = [f"initial state {k}" for k in range(ctx.budget.states)]
     walked = 0
     for k, start in enumerate(list(states)):
-        steps = 1 + k % max(1, ctx.budget.walk_steps)
+        steps = max(1, ctx.budget.walk_steps - k % max(1, ctx.budget.walk_steps))
         rng = ctx.rng("walk", k)
         adapter.set_state(start)
         adapter.set_seed(derive_seed(ctx.seed, "contract-walk-env", k))
