@@ -352,7 +352,10 @@ class ReplayAdapter(NarrowAdapter):
         edited = self.after_reset(env, layout)
         if edited is not None:
             obs = edited
-        self._record(env, 0, (obs, 0.0, False, False), trace, reference)
+        # an edit of a state with no prefix may change the start itself: that is the edit,
+        # not a change of the past, so step 0 is compared only when a prefix follows it
+        self._record(env, 0, (obs, 0.0, False, False), trace,
+                     reference if state.actions else None)
         reseeds = dict(state.reseeds)
         for i, action in enumerate(state.actions):
             if i in reseeds:
