@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -32,16 +33,30 @@ def bench(
         bool, typer.Option("--tiny", hidden=True, help="Seconds-long smoke run (tests).")
     ] = False,
     seed: Annotated[int, typer.Option("--seed", help="Master seed of the pools.")] = 0,
+    spec: Annotated[
+        list[Path] | None,
+        typer.Option("--spec", help="Measure this spec (repeatable; its own policy) with "
+                     "the preset's numbers for its first spec, instead of the specs the "
+                     "preset names in specs/bench.json."),
+    ] = None,
 ) -> None:
     """Time the optimised paths beside the plain ones on the same states; write ratios.
 
     Oracles (MMSeedBugBasic, MMSeedBugExt, MMBug) per pool state batched vs one rollout
-    at a time, per domain; the fuzzer per added state with the KD-tree vs a full scan at
+    at a time, per spec; the fuzzer per added state with the KD-tree vs a full scan at
     the spec's DIV_THRESH and at 0; the process and Ray executors vs serial; peak memory.
+    The specs and sizes of each preset are in specs/bench.json.
     """
-    from pifuzz_dsl.engine.bench import FULL, QUICK, TINY, count_steps, run_bench
+    from pifuzz_dsl.engine.bench import BenchError, count_steps, for_specs, preset, run_bench
 
-    sizes = TINY if tiny else QUICK if quick else FULL
+    try:
+        sizes = preset("tiny" if tiny else "quick" if quick else "full")
+    except BenchError as err:
+        console.print(f"[bold red]error:[/] {escape(str(err))}", highlight=False)
+        raise typer.Exit(2) from None
+    domains = None
+    if spec:
+        sizes, domains = for_specs(sizes, list(spec))
     with Progress(
         TextColumn("[bold]bench[/] {task.description}"),
         BarColumn(),
@@ -59,7 +74,7 @@ def bench(
             first[0] = False
             progress.update(task, description=label)
 
-        results = run_bench(sizes, seed, step)
+        results = run_bench(sizes, seed, step, domains)
         progress.update(task, completed=count_steps(sizes), description="done")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import signal
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -15,45 +14,12 @@ from rich.markup import escape
 from rich.table import Table
 
 from pifuzz_dsl import trust
-from pifuzz_dsl.engine.campaign import (
-    Campaign,
-    CampaignError,
-    CampaignOptions,
-    Progress,
-    campaign_metadata,
-    resolve_oracles,
-)
-from pifuzz_dsl.engine.executors import (
-    ExecutorError,
-    ProcessExecutor,
-    RayExecutor,
-    import_ray,
-)
-from pifuzz_dsl.engine.loading import (
-    LoadedSpec,
-    LoadError,
-    SpecContextFactory,
-    campaign_policy_source,
-    campaign_trust,
-    load_adapter,
-    load_spec_or_ir,
-    read_campaign,
-    recorded_source,
-    spec_policy,
-    trust_record,
-)
+from pifuzz_dsl.engine.builder import BuildError, CampaignRequest, build
+from pifuzz_dsl.engine.campaign import Progress
+from pifuzz_dsl.engine.executors import ExecutorError, import_ray
 from pifuzz_dsl.engine.oracles import ORACLE_NAMES
-from pifuzz_dsl.engine.preflight import CHECKS, run_preflight
-from pifuzz_dsl.engine.resume import (
-    check_records,
-    check_resume_inputs,
-    lock_for_resume,
-    plan_resume,
-    read_campaign_meta,
-    remember_limits,
-)
-from pifuzz_dsl.engine.store import CampaignLock, CampaignStore, StoreError
-from pifuzz_dsl.policies import POLICY_HELP, TRUST_PICKLE_HELP, PolicyLoadError, load_policy
+from pifuzz_dsl.engine.preflight import CHECKS
+from pifuzz_dsl.policies import POLICY_HELP, TRUST_PICKLE_HELP
 from pifuzz_dsl.policies.base import PolicyCallError
 
 console = Console()
@@ -82,18 +48,6 @@ def _out_problem(out: Path) -> str | None:
                 return f"--out {out}: {parent} is a file, not a folder"
             break
     return None
-
-
-def _choose_policy(
-    explicit: str | None, loaded: LoadedSpec, spec_path: str
-) -> tuple[str, trust.Trust]:
-    """The policy source and who named it: --policy (trusted as named) or the spec's."""
-    if explicit:
-        return explicit, trust.Trust()
-    named = spec_policy(loaded)
-    if named is None:
-        raise LoadError(f"{spec_path}: the spec names no default policy; pass --policy PATH")
-    return named
 
 
 def _progress_table(p: Progress, limit: str) -> Table:
@@ -318,131 +272,24 @@ def fuzz(
                 trust.normalize_prefix(prefix, flag)
     except trust.TrustError as err:
         raise fail(str(err)) from None
-    records = None
-    lock: CampaignLock | None = None
-    try:
-        expected_sha: str | None = None
-        if resume is not None:
-            lock = lock_for_resume(resume)  # first: a second writer learns the holder's pid
-            # The policy campaign.json names is checked (trust rule, sha256) before any
-            # spec, adapter or policy is imported or loaded.
-            read_campaign(resume)  # a regular file under a size limit (never a FIFO)
-            meta = read_campaign_meta(resume)
-            gate = campaign_trust(resume, meta, adapter_prefixes=allowed,
-                                  policy_prefixes=policy_allowed, flags="fuzz")
-            recorded_sha = meta["policy"].get("sha256")
-            expected_sha = recorded_sha if isinstance(recorded_sha, str) else None
-            if policy is None:
-                policy_source = campaign_policy_source(meta)  # from any working folder
-                policy_gate = replace(gate, named_by=f"{gate.named_by} (policy.source)")
-                trust.check_policy_source(policy_source, expected_sha, policy_gate)
-            else:
-                policy_source, policy_gate = policy, trust.Trust()
-                trust.check_policy_source(policy_source, expected_sha, policy_gate)
-            plan = plan_resume(resume, spec, allowed)
-            check_records(resume, plan.meta, plan.loaded.compiled)  # before any work
-            recorded = plan.meta["options"]
-            if alpha is None:
-                alpha = recorded.get("alpha")
-            loaded, spec_name, out = plan.loaded, plan.spec_source, resume
-        else:
-            assert spec is not None and out is not None
-            loaded = load_spec_or_ir(spec, allowed, policy_prefixes=policy_allowed)
-            spec_name = str(spec)
-            policy_source, policy_gate = _choose_policy(policy, loaded, spec_name)
-        compiled = loaded.compiled
-        adapter_gate = loaded.gate or trust.trust_of(allowed)
-        adapter, adapter_code = load_adapter(
-            compiled.adapter, compiled.adapter_kwargs, adapter_gate
-        )
-        policy_code = None
-        if trust.is_code_source(policy_source) and not Path(policy_source).is_file():
-            policy_code = trust.resolve(policy_source, "policy", policy_gate, expected_sha)
-            expected_sha = policy_code.sha256 or expected_sha
-        loaded_policy = load_policy(
-            policy_source,
-            adapter.observation_space,
-            adapter.action_space,
-            trust_pickle=trust_pickle,
-            gate=policy_gate,
-            expected_sha256=expected_sha,
-        )
-        oracles = resolve_oracles(oracle.split(",") if oracle else None, adapter)
-        if resume is not None:
-            check_resume_inputs(
-                plan.meta, loaded_policy, seed, oracles if oracle else None, plain or None
-            )
-            oracles, seed = list(plan.meta["oracles"]), int(plan.meta["master_seed"])
-            plain = not bool(plan.meta["options"].get("batched", True))
-        options = CampaignOptions(
-            oracles=oracles,
-            master_seed=seed or 0,
-            time_limit=time_limit,
-            pool_size=pool_size,
-            batched=not plain,
-            alpha=alpha,
-            step_timeout=step_timeout or None,
-        )
-        if not no_preflight:
-            problems = run_preflight(
-                compiled,
-                adapter,
-                loaded_policy,
-                options.master_seed,
-                skipped,
-                step_timeout=options.step_timeout,
-            )
-            if problems:
-                hint = "skip a check with --skip-check NAME, or all with --no-preflight"
-                raise CampaignError("; ".join(p.render() for p in problems) + f" ({hint})")
-        if resume is not None:
-            store, records = CampaignStore.reopen(resume, lock)
-            notes = [*records["notes"], *remember_limits(
-                resume, plan.meta, options, records, pool_size, time_limit)]
-            for note in notes:
-                err_console.print(f"note: {escape(note)}", highlight=False, soft_wrap=True)
-        else:
-            meta = campaign_metadata(compiled, options, loaded_policy, spec_name,
-                                     recorded_source(policy_source, policy_code))
-            # Informational: a replay or resume is granted only what its own run allows.
-            meta["options"]["allowed_adapter_modules"] = list(allowed)
-            meta["options"]["allowed_policy_modules"] = list(policy_allowed)
-            meta["trust"] = trust_record(loaded, adapter_code)
-            store = CampaignStore.create(out, meta, loaded.ir)
-    except (LoadError, PolicyLoadError, PolicyCallError, CampaignError, StoreError,
-            trust.TrustError) as err:
-        if lock is not None:
-            lock.release()
-        raise fail(str(err)) from None
+    request = CampaignRequest(
+        spec=spec, out=out, resume=resume, policy=policy,
+        oracles=oracle.split(",") if oracle else None, seed=seed, time_limit=time_limit,
+        pool_size=pool_size, plain=plain, alpha=alpha, step_timeout=step_timeout,
+        preflight=not no_preflight, skip_checks=frozenset(skipped), trust_pickle=trust_pickle,
+        adapter_prefixes=allowed, policy_prefixes=policy_allowed, executor=executor_name,
+        workers=workers, address=address)
 
-    executor = None
-    if executor_name != "serial":
-        if Path(policy_source).exists():  # workers (Ray's too) may run in another folder
-            policy_source = str(Path(policy_source).resolve())
-        pinned = tuple((c.file, c.sha256) for c in (adapter_code, policy_code)
-                       if c is not None and c.file and c.sha256)
-        factory = SpecContextFactory(
-            loaded.ir, allowed, policy_source, trust_pickle, options,
-            adapter_gate=adapter_gate, policy_gate=policy_gate,
-            # Workers check the same bytes: a model file's hash, or the verified code's.
-            policy_sha256=(policy_code.sha256 if policy_code is not None
-                           else getattr(loaded_policy, "sha256", None)), pinned=pinned,
-        )
-        try:
-            if executor_name == "ray":
-                executor = RayExecutor(factory, options.oracles, workers, address)
-            else:
-                executor = ProcessExecutor(factory, options.oracles, workers)
-        except ExecutorError as err:
-            store.close()
-            raise fail(str(err)) from None
-    campaign = Campaign(compiled, adapter, loaded_policy, options, store, executor=executor)
-    if records is not None:
-        try:
-            campaign.restore(records)
-        except (KeyError, TypeError, ValueError, CampaignError) as err:
-            store.close()
-            raise fail(f"{resume}: cannot restore the campaign's records ({err})") from None
+    def on_note(note: str) -> None:
+        err_console.print(f"note: {escape(note)}", highlight=False, soft_wrap=True)
+
+    try:
+        built = build(request, on_note)
+    except BuildError as err:
+        raise fail(str(err)) from None
+    campaign, store, adapter, executor = (built.campaign, built.store, built.adapter,
+                                          built.executor)
+    out = built.out
     limit = " · ".join(
         part
         for part in (
@@ -523,7 +370,8 @@ def fuzz(
             winding_down = True
             if executor is not None:
                 executor.close(wait=not stopped_at_once)
-            store.close()
+            if store is not None:
+                store.close()
             adapter.close()
         console.print(summary_table(summary))
         console.print(

@@ -10,16 +10,21 @@ both sides alike and the *ratios* stay meaningful even when the raw seconds do n
   verdicts of both paths are compared too;
 - fuzzer: seconds per added pool state at the spec's DIV_THRESH and at 0, with the
   KD-tree index and with the published implementation's full-pool scan;
-- executors: the same small campaign per domain (Highway, and LunarLander with small
-  budgets) with ``serial``, ``process`` (2 workers) and ``ray`` (2 actors, if Ray is
-  installed), with and without start-up;
+- executors: the same small campaign per spec that has an executor pool in the preset,
+  with ``serial``, ``process`` (2 workers) and ``ray`` (2 actors, if Ray is installed),
+  with and without start-up;
 - memory: peak resident set size (``getrusage``) and the peak Python heap of a short
   traced pass (``tracemalloc``, kept apart because tracing slows everything down).
 
 Every ratio is a speed-up named ``<fast>_over_<slow>``: seconds of the slow path divided
-by seconds of the fast one (> 1: the first is faster). Box2D domains run on a handful of
-states with small ORACLE_BUDGET/phi_seeds overrides, which the JSON states: at full
-budgets one plain Box2D state takes minutes.
+by seconds of the fast one (> 1: the first is faster). Slow domains (Box2D) run on a
+handful of states with small ORACLE_BUDGET/phi_seeds overrides, which the JSON states:
+at full budgets one plain Box2D state takes minutes.
+
+Which specs are measured, and how much, is data: the presets in ``specs/bench.json``
+name specs of that folder by file name; spec and policy are loaded by the campaign
+builder (``engine.builder``), the policy being the one the spec names. Nothing here
+knows a domain.
 """
 
 from __future__ import annotations
@@ -41,21 +46,15 @@ from pifuzz_dsl.engine.diversity import BruteForceIndex, NearestNeighbourIndex
 
 BENCH_ORACLES = ("mmseedbugbasic", "mmseedbugext", "mmbug")
 ROOT = Path(__file__).resolve().parents[2]
+PRESETS_FILE = "specs/bench.json"
 
 
 @dataclass(frozen=True)
 class Domain:
+    """A spec to measure: its name in the presets (the file name without ``.relax``)."""
+
     name: str
-    spec: str
-    policy: str
-    box2d: bool
-
-
-DOMAINS = (
-    Domain("highway", "specs/highway.relax", "policies/highway_dqn.zip", False),
-    Domain("lunar_lander", "specs/lunar_lander.relax", "policies/lunar_lander_ppo.zip", True),
-    Domain("bipedal_walker", "specs/bipedal_walker.relax", "policies/bipedal_walker_ppo.zip", True),
-)
+    spec: Path
 
 
 @dataclass(frozen=True)
@@ -64,56 +63,77 @@ class BenchSizes:
 
     name: str
     pool: dict[str, int]
-    """Pool states judged per domain."""
+    """Pool states judged per spec."""
     overrides: dict[str, dict[str, int]]
-    """Spec settings replaced per domain (ORACLE_BUDGET, phi_seeds)."""
+    """Spec settings replaced per spec (ORACLE_BUDGET, phi_seeds)."""
     fuzzer_added: int
-    """States the fuzzer adds at the spec's DIV_THRESH (Highway)."""
+    """States the fuzzer adds at the spec's DIV_THRESH (the first spec)."""
     fuzzer_added_div0: int
-    """States the fuzzer adds at DIV_THRESH 0 (Highway)."""
+    """States the fuzzer adds at DIV_THRESH 0 (the first spec)."""
     executor_pools: dict[str, int]
-    """Pool size of the executor comparison's campaign, per domain (the domain's
+    """Pool size of the executor comparison's campaign, per spec (the spec's
     ``overrides`` apply there too)."""
     workers: int = 2
-    domains: tuple[str, ...] = ("highway", "lunar_lander", "bipedal_walker")
+    domains: tuple[str, ...] = ()
+    """The specs measured, in order; the first is also the fuzzer section's."""
     executors: tuple[str, ...] = ("serial", "process", "ray")
 
 
-QUICK = BenchSizes(
-    name="quick",
-    pool={"highway": 12, "lunar_lander": 3, "bipedal_walker": 2},
-    overrides={
-        "highway": {"oracle_budget": 100},
-        "lunar_lander": {"oracle_budget": 8, "phi_seeds": 5},
-        "bipedal_walker": {"oracle_budget": 2, "phi_seeds": 2},
-    },
-    fuzzer_added=120,
-    fuzzer_added_div0=1000,
-    executor_pools={"highway": 30, "lunar_lander": 6},
-)
-FULL = BenchSizes(
-    name="full",
-    pool={"highway": 40, "lunar_lander": 6, "bipedal_walker": 3},
-    overrides={
-        "highway": {},
-        "lunar_lander": {"oracle_budget": 16, "phi_seeds": 10},
-        "bipedal_walker": {"oracle_budget": 4, "phi_seeds": 4},
-    },
-    fuzzer_added=250,
-    fuzzer_added_div0=10000,
-    executor_pools={"highway": 60, "lunar_lander": 32, "bipedal_walker": 10},
-)
-TINY = BenchSizes(
-    name="tiny",
-    pool={"highway": 3},
-    overrides={"highway": {"oracle_budget": 10, "phi_seeds": 3}},
-    fuzzer_added=10,
-    fuzzer_added_div0=50,
-    executor_pools={"highway": 3},
-    domains=("highway",),
-    executors=("serial", "process"),
-)
-PRESETS = {p.name: p for p in (QUICK, FULL, TINY)}
+class BenchError(Exception):
+    """The presets file is missing or malformed."""
+
+
+def load_presets(path: Path | None = None) -> dict[str, BenchSizes]:
+    """The presets of ``specs/bench.json`` (or ``path``), by name."""
+    path = path or _locate(PRESETS_FILE)
+    if path is None:
+        raise BenchError(f"{PRESETS_FILE} not found (in the working folder or the checkout)")
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        out = {}
+        for name, p in data["presets"].items():
+            specs = p["specs"]
+            out[name] = BenchSizes(
+                name=name,
+                pool={k: int(v["pool"]) for k, v in specs.items()},
+                overrides={k: dict(v.get("overrides", {})) for k, v in specs.items()},
+                fuzzer_added=int(p["fuzzer_added"]),
+                fuzzer_added_div0=int(p["fuzzer_added_div0"]),
+                executor_pools={k: int(v["executor_pool"]) for k, v in specs.items()
+                                if "executor_pool" in v},
+                workers=int(p.get("workers", 2)),
+                domains=tuple(specs),
+                executors=tuple(p.get("executors", ("serial", "process", "ray"))),
+            )
+        return out
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise BenchError(f"{path}: not a presets file ({type(err).__name__}: {err})") from None
+
+
+def preset(name: str) -> BenchSizes:
+    presets = load_presets()
+    if name not in presets:
+        raise BenchError(f"no preset {name!r} in {PRESETS_FILE}; have {', '.join(presets)}")
+    return presets[name]
+
+
+def for_specs(sizes: BenchSizes, specs: list[Path]) -> tuple[BenchSizes, list[Domain]]:
+    """``sizes`` for other specs than the preset's: each named spec is measured with the
+    numbers of the preset's first spec (its overrides left out: they were calibrated for
+    that spec)."""
+    first = sizes.domains[0]
+    names = [p.stem for p in specs]
+    sized = dataclasses.replace(
+        sizes,
+        pool={n: sizes.pool[first] for n in names},
+        overrides={n: {} for n in names},
+        executor_pools={n: sizes.executor_pools[first] for n in names
+                        if first in sizes.executor_pools},
+        domains=tuple(names),
+    )
+    return sized, [Domain(n, p) for n, p in zip(names, specs, strict=True)]
 
 
 @dataclass
@@ -135,24 +155,16 @@ def _locate(relative: str) -> Path | None:
     return None
 
 
-def _load(domain: Domain, overrides: dict[str, int]) -> tuple[Any, Any, Any]:
-    from pifuzz_dsl.compiler.compile import ir_hash
-    from pifuzz_dsl.compiler.runtime import load_ir
-    from pifuzz_dsl.engine.loading import instantiate_adapter, load_spec_or_ir
-    from pifuzz_dsl.policies import load_policy
+def _inputs(domain: Domain, overrides: dict[str, int]) -> Any:
+    """The spec, its adapter and the policy it names, through the campaign builder."""
+    from pifuzz_dsl.engine.builder import load_spec_inputs
 
-    spec, policy = _locate(domain.spec), _locate(domain.policy)
-    assert spec is not None and policy is not None
-    compiled = load_spec_or_ir(spec).compiled
-    if overrides:
-        # Through the IR, so that worker processes (which rebuild from the IR) judge
-        # with the same overridden settings as this process.
-        ir = {**compiled.ir, "settings": {**compiled.ir["settings"], **overrides}}
-        ir["ir_hash"] = ir_hash(ir)
-        compiled = load_ir(ir)
-    adapter = instantiate_adapter(compiled.adapter, compiled.adapter_kwargs)
-    loaded = load_policy(str(policy), adapter.observation_space, adapter.action_space)
-    return compiled, adapter, loaded
+    return load_spec_inputs(domain.spec, settings_overrides=overrides)
+
+
+def _load(domain: Domain, overrides: dict[str, int]) -> tuple[Any, Any, Any]:
+    inputs = _inputs(domain, overrides)
+    return inputs.compiled, inputs.adapter, inputs.policy
 
 
 def _fuzzer(compiled: Any, adapter: Any, policy: Any, seed: int, div: float | None = None) -> Any:
@@ -177,16 +189,22 @@ def _warm_up(context: Any, state: Any) -> None:
     simulators lazily (Box2D's lock-step workers) pay that once, not inside a measurement."""
     adapter = context.adapter
     keep = adapter.max_steps
-    adapter.max_steps = 1
+    n = max(1, context.settings.chunk)
     try:
-        n = max(1, context.settings.chunk)
+        adapter.max_steps = 1
+    except AttributeError:
+        # an adapter whose horizon is read-only (a wrapped narrow adapter): full rollouts
+        context.rollouts.run_many([state] * n, list(range(n)))
+        return
+    try:
         context.rollouts.run_many([state] * n, list(range(n)))
     finally:
         adapter.max_steps = keep
 
 
 def bench_oracles(
-    domain: Domain, sizes: BenchSizes, seed: int, result: BenchResult, step: Step
+    domain: Domain, sizes: BenchSizes, seed: int, result: BenchResult, step: Step,
+    traced: bool = False,
 ) -> None:
     from pifuzz_dsl.engine.campaign import CampaignOptions, build_oracle_context
     from pifuzz_dsl.engine.executors import judge_state
@@ -235,7 +253,7 @@ def bench_oracles(
         result.ratios[f"{domain.name}.{oracle}.batched_over_plain"] = _ratio(
             entry["plain_s_per_state"], entry["batched_s_per_state"]
         )
-    if domain.name == "highway":
+    if traced:
         # The traced pass: the Python heap's peak while judging a few states batched.
         step(f"{domain.name}: tracemalloc pass")
         tracemalloc.start()
@@ -247,11 +265,13 @@ def bench_oracles(
     result.raw.setdefault("oracles", {})[domain.name] = raw
 
 
-def bench_fuzzer(sizes: BenchSizes, seed: int, result: BenchResult, step: Step) -> None:
-    """Highway only: its walks are cheap, so the diversity check's cost shows."""
-    compiled, adapter, policy = _load(DOMAINS[0], {})
+def bench_fuzzer(domain: Domain, sizes: BenchSizes, seed: int, result: BenchResult,
+                 step: Step) -> None:
+    """The first spec only (a preset puts first one whose walks are cheap, so that the
+    diversity check's cost shows)."""
+    compiled, adapter, policy = _load(domain, {})
     spec_div = float(compiled.settings.div_thresh)
-    raw: dict[str, Any] = {"domain": "highway", "spec_div_thresh": spec_div, "runs": {}}
+    raw: dict[str, Any] = {"domain": domain.name, "spec_div_thresh": spec_div, "runs": {}}
     for div, added in ((spec_div, sizes.fuzzer_added), (0.0, sizes.fuzzer_added_div0)):
         for index_name, index_class in (
             ("kdtree", NearestNeighbourIndex),
@@ -294,17 +314,15 @@ def bench_executors(
     judged a warm-up state (what a long campaign converges to). The warm-up submits one
     state per worker at once: a process pool starts its workers on demand, so a single
     warm-up state would leave the second worker's start-up inside the timed campaign."""
-    from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES
+    from pifuzz_dsl.engine.builder import make_executor
     from pifuzz_dsl.engine.campaign import Campaign, CampaignOptions, available_oracles
-    from pifuzz_dsl.engine.executors import ProcessExecutor, RayExecutor
-    from pifuzz_dsl.engine.loading import SpecContextFactory
 
     overrides = sizes.overrides.get(domain.name, {})
-    compiled, adapter, policy = _load(domain, overrides)
+    inputs = _inputs(domain, overrides)
+    compiled, adapter, policy = inputs.compiled, inputs.adapter, inputs.policy
     pool_size = sizes.executor_pools[domain.name]
     oracles = available_oracles(adapter)
     options = CampaignOptions(oracles=oracles, master_seed=seed, pool_size=pool_size)
-    policy_path = str(_locate(domain.policy))
     raw: dict[str, Any] = {
         "pool_size": pool_size,
         "oracles": oracles,
@@ -324,15 +342,8 @@ def bench_executors(
                 )
                 continue
         step(f"executors: {domain.name}, {name}")
-        factory = SpecContextFactory(
-            compiled.ir, DEFAULT_ALLOWED_PREFIXES, policy_path, False, options
-        )
         started = time.perf_counter()
-        executor: Any = None
-        if name == "process":
-            executor = ProcessExecutor(factory, oracles, sizes.workers)
-        elif name == "ray":
-            executor = RayExecutor(factory, oracles, sizes.workers)
+        executor = make_executor(inputs, options, name, sizes.workers)
         try:
             if executor is not None:
                 executor.warm_up(list(warm_up.pool[: sizes.workers]))
@@ -394,41 +405,61 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
+def domains_of(sizes: BenchSizes) -> list[Domain]:
+    """The preset's specs, found in ``specs/`` of the working folder or the checkout."""
+    out = []
+    for name in sizes.domains:
+        spec = _locate(f"specs/{name}.relax")
+        out.append(Domain(name, spec if spec is not None else Path("specs") / f"{name}.relax"))
+    return out
+
+
 def plan(sizes: BenchSizes) -> list[str]:
-    """The sections to run, in order (domains whose spec or policy is missing are left
-    out and reported under ``skipped``)."""
-    return [d.name for d in DOMAINS if d.name in sizes.domains] + ["fuzzer", "executors"]
+    """The sections to run, in order (specs that are missing, or whose policy is, are
+    left out and reported under ``skipped``)."""
+    return [*sizes.domains, "fuzzer", "executors"]
 
 
 def count_steps(sizes: BenchSizes) -> int:
     """Progress steps, for a progress bar's total."""
-    domains = [d for d in DOMAINS if d.name in sizes.domains]
-    executor_domains = [d for d in domains if d.name in sizes.executor_pools]
+    executor_domains = [d for d in sizes.domains if d in sizes.executor_pools]
     return (
-        len(domains) * 2 * len(BENCH_ORACLES) + 1 + 4
+        len(sizes.domains) * 2 * len(BENCH_ORACLES) + 1 + 4
         + len(executor_domains) * len(sizes.executors)
     )
 
 
-def run_bench(sizes: BenchSizes, seed: int = 0, step: Step | None = None) -> dict[str, Any]:
-    """Run every section of ``sizes``; the JSON-ready result."""
+def run_bench(sizes: BenchSizes, seed: int = 0, step: Step | None = None,
+              domains: list[Domain] | None = None) -> dict[str, Any]:
+    """Run every section of ``sizes`` (on ``domains``, default the preset's specs); the
+    JSON-ready result."""
     import torch
+
+    from pifuzz_dsl.engine.builder import BuildError
+    from pifuzz_dsl.engine.loading import LoadError
+    from pifuzz_dsl.policies import PolicyLoadError
 
     torch.set_num_threads(1)
     step = step or (lambda _label: None)
     result = BenchResult()
     info = machine_info()
     started = time.perf_counter()
-    for domain in DOMAINS:
-        if domain.name not in sizes.domains:
+    domains = domains if domains is not None else domains_of(sizes)
+    measured: list[Domain] = []
+    for domain in domains:
+        if not domain.spec.is_file():
+            result.skipped[domain.name] = f"{domain.spec} not found"
             continue
-        if _locate(domain.spec) is None or _locate(domain.policy) is None:
-            result.skipped[domain.name] = f"{domain.spec} or {domain.policy} not found"
+        try:
+            bench_oracles(domain, sizes, seed, result, step, traced=not measured)
+        except (BuildError, LoadError, PolicyLoadError, OSError) as err:
+            result.skipped[domain.name] = str(err)
             continue
-        bench_oracles(domain, sizes, seed, result, step)
-    bench_fuzzer(sizes, seed, result, step)
-    for domain in DOMAINS:
-        if domain.name in sizes.executor_pools and domain.name not in result.skipped:
+        measured.append(domain)
+    if measured:
+        bench_fuzzer(measured[0], sizes, seed, result, step)
+    for domain in measured:
+        if domain.name in sizes.executor_pools:
             bench_executors(domain, sizes, seed, result, step)
     info["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     usage = resource.getrusage(resource.RUSAGE_SELF)
@@ -446,7 +477,7 @@ def run_bench(sizes: BenchSizes, seed: int = 0, step: Step | None = None) -> dic
             "peak_rss_mb": round(usage.ru_maxrss / 1024, 1),
             "peak_rss_children_mb": round(children.ru_maxrss / 1024, 1),
             "tracemalloc_peak_mb": result.raw.get("oracles", {})
-            .get("highway", {})
+            .get(measured[0].name if measured else "", {})
             .get("tracemalloc_peak_mb"),
         },
         "machine": info,
