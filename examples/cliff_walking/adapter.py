@@ -10,8 +10,6 @@ trained it on. Everything else is the generic adapter's.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
-
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.toy_text.cliffwalking import CliffWalkingEnv
@@ -35,12 +33,9 @@ def random_cliff(rng: np.random.Generator) -> np.ndarray:
 
 def set_cliff(env: CliffWalkingEnv, cliff: np.ndarray) -> None:
     """Give ``env`` this cliff map (gymnasium builds the transition table from it)."""
-    if np.array_equal(env._cliff, cliff):
-        return
     env._cliff = np.array(cliff, bool)
-    for s in range(env.nS):
-        for a in range(env.nA):
-            env.P[s][a] = env._calculate_transition_prob(np.unravel_index(s, env.shape), a)
+    env.P = {s: {a: env._calculate_transition_prob(np.unravel_index(s, env.shape), a)
+                 for a in range(env.nA)} for s in range(env.nS)}
 
 
 def encode(cliff: np.ndarray, cell: int) -> np.ndarray:
@@ -52,7 +47,7 @@ def encode(cliff: np.ndarray, cell: int) -> np.ndarray:
 
 class CliffWalkingAdapter(GymAdapter):
     env_id = "CliffWalking-v1"
-    env_kwargs: ClassVar[dict[str, Any]] = {"is_slippery": True}
+    env_kwargs = {"is_slippery": True}  # noqa: RUF012 (read only)
     terminated = "success"  # only the goal terminates
     max_steps = 100  # CliffWalking-v1 registers no time limit
     schema = StateSchema(domain="cliff_walking", variables={
@@ -84,9 +79,8 @@ class CliffWalkingAdapter(GymAdapter):
         return {"cliff": [{"row": int(r), "col": int(c)} for r, c in cells]}
 
     def outcome(self, env, obs, reward, terminated, truncated):
-        if reward <= FALL:
-            return Outcome.FAILURE
-        return super().outcome(env, obs, reward, terminated, truncated)
+        fell = reward <= FALL  # gymnasium puts the agent back at the start: pifuzz ends here
+        return Outcome.FAILURE if fell else super().outcome(env, obs, reward, terminated, truncated)
 
     def observe(self):  # what the policy was trained on, not the env's cell index
         super().observe()  # checks there is a live state

@@ -51,16 +51,17 @@ GAMMA = 0.99
 
 
 def _potential(s: int) -> float:
-    """Potential-based shaping (Ng et al. 1999: it keeps the optimal policies): minus the
-    cell's Manhattan distance to the goal."""
+    """Potential-based shaping (Ng et al. 1999: it keeps the optimal policies): minus a
+    multiple of the cell's Manhattan distance to the goal."""
     row, col = divmod(int(s), ADAPTER.COLS)
-    return -float((ADAPTER.ROWS - 1 - row) + (ADAPTER.COLS - 1 - col))
+    return -0.2 * float((ADAPTER.ROWS - 1 - row) + (ADAPTER.COLS - 1 - col))
 
 
 class RandomCliff(gym.Env):
     """CliffWalking-v1 (slippery) with a fresh random cliff map each episode, observed as
-    the adapter observes it, with a shaped reward; a fall ends the episode; 100 steps at
-    most. ``info["env_reward"]`` is the env's own."""
+    the adapter observes it, with a training reward (+10 at the goal, -10 for a fall,
+    -0.1 a step, shaped); a fall ends the episode; 100 steps at most.
+    ``info["env_reward"]`` is the env's own."""
 
     def __init__(self) -> None:
         n = ADAPTER.ROWS * ADAPTER.COLS
@@ -85,7 +86,10 @@ class RandomCliff(gym.Env):
         self.steps += 1
         info["env_reward"] = reward
         end = terminated or reward <= ADAPTER.FALL
-        shaped = reward + GAMMA * _potential(s) * (not end) - _potential(before)
+        # gymnasium's rewards (-1 a step, -100 a fall) make hiding in a safe corner for
+        # 100 steps as good as anything: train on a goal bonus and a milder step cost
+        base = -10.0 if reward <= ADAPTER.FALL else 10.0 if terminated else -0.1
+        shaped = base + GAMMA * _potential(s) * (not end) - _potential(before)
         return self._obs(s), float(shaped), end, self.steps >= 100, info
 
 
