@@ -224,3 +224,42 @@ def test_a_declaration_mistake_is_one_message_at_import() -> None:
         type("Bad", (GymAdapter,), {"env_id": "No-Such-Env-v0", "terminated": "success",
                                     "schema": FrozenLakeAdapter.schema,
                                     "read": FrozenLakeAdapter.read})
+
+
+class SeeingLake(FrozenLakeAdapter):
+    """The policy also sees the map: one-hot cell, then the holes."""
+
+    observation_space = __import__("gymnasium").spaces.Box(0.0, 1.0, (32,), np.float32)
+
+    def observation(self, env: Any, obs: Any) -> np.ndarray:
+        out = np.zeros(32, np.float32)
+        out[int(obs)] = 1.0
+        out[16:] = (env.desc == b"H").reshape(-1)
+        return out
+
+
+def test_the_observation_hook_is_what_every_path_shows() -> None:
+    adapter = wrap(SeeingLake())
+    try:
+        def pick(obs: np.ndarray) -> np.ndarray:
+            return act(np.argmax(obs[:, :16], axis=1))
+
+        plain = wrap(FrozenLakeAdapter())
+        state = next(s for s in (walked(plain, i, 3)[0] for i in range(50))
+                     if plain.to_view(s)["holes"])
+        plain.close()
+        adapter.set_state(state)
+        first = adapter.observe()
+        assert first.shape == (32,) and first[:16].sum() == 1.0
+        view = adapter.to_view(state)
+        view["holes"] = view["holes"][:-1]
+        edited = adapter.from_view(state, view)  # parked: its rollout starts from the check
+        adapter.set_state(edited)
+        assert adapter.observe()[16:].sum() == first[16:].sum() - 1
+        states, seeds = [state, edited] * 3, [1, 1, 2, 2, 3, 3]
+        fresh = wrap(SeeingLake())
+        assert adapter.rollout_batch(states, seeds, pick) == [
+            single_rollout(fresh, pick, s, r) for s, r in zip(states, seeds, strict=True)]
+        fresh.close()
+    finally:
+        adapter.close()
