@@ -71,6 +71,10 @@ class CampaignOptions:
     total_time_limit: float | None = None
     """Stop when the campaign's time over all its sessions reaches this (a resumed
     campaign's remembered ``--time-limit``); ``time_limit`` is this session's."""
+    record_duplicates: bool = False
+    """Write a bug record for every MMSeedBugExt candidate that realises an already judged
+    state (a duplicate); False counts them in the summary instead (``--record-duplicates``
+    turns it on; a resumed campaign keeps what it started with)."""
 
 
 def available_oracles(adapter: EnvAdapter) -> list[str]:
@@ -119,6 +123,7 @@ def build_oracle_context(
             chunk=options.chunk if options.batched else 1,
             alpha=options.alpha if options.alpha is not None else getattr(s, "alpha", 0.05),
             confirm_seeds=getattr(s, "confirm_seeds", 100),
+            record_duplicates=options.record_duplicates,
         ),
         master_seed=options.master_seed,
     )
@@ -131,6 +136,8 @@ class OracleTally:
     flagged_states: int = 0
     seconds: float = 0.0
     states: int = 0
+    duplicates_skipped: int = 0
+    """Repeated hits counted, not written (``CampaignOptions.record_duplicates`` off)."""
 
 
 @dataclass
@@ -232,6 +239,8 @@ class Campaign:
                 tally.states += 1
                 tally.flagged_states += bool(flagged)
                 tally.seconds += float((r.get("oracle_seconds") or {}).get(name, 0.0))
+                tally.duplicates_skipped += int(
+                    (judged.get("duplicates_skipped") or {}).get(name, 0))
             self.rejections.update(judged.get("rejections") or {})
             self.rejections_by_operation.update(_flat(judged.get("rejections_by_operation")))
             self.worker_rollouts += int(judged.get("rollouts", 0))
@@ -335,6 +344,7 @@ class Campaign:
             tally = self.tallies[name]
             tally.seconds += judgement.seconds[name]
             tally.states += 1
+            tally.duplicates_skipped += judgement.duplicates_skipped.get(name, 0)
             if flagged:
                 tally.flagged_states += 1
         for finding in judgement.findings:
@@ -365,6 +375,9 @@ class Campaign:
                 "errors": len(judgement.errors),
                 "bugs": len(judgement.findings),
             }
+            if judgement.duplicates_skipped:
+                record["judgement"]["duplicates_skipped"] = dict(
+                    sorted(judgement.duplicates_skipped.items()))
             record["oracle_seconds"] = {k: round(v, 6) for k, v in judgement.seconds.items()}
             parse_pool_record(record, self.store.root / POOL_FILE)  # the readers' model
             self.store.add_pool_state(record)
@@ -473,6 +486,7 @@ class Campaign:
                     "flagged_states": t.flagged_states,
                     "seconds": round(t.seconds, 3),
                     "seconds_per_state": round(t.seconds / t.states, 5) if t.states else None,
+                    "duplicates_skipped": t.duplicates_skipped,
                 }
                 for name, t in self.tallies.items()
             },
@@ -546,5 +560,6 @@ def campaign_metadata(
             "chunk": options.chunk,
             "dedup_tolerance": options.dedup_tolerance,
             "alpha": options.alpha,
+            "record_duplicates": options.record_duplicates,
         },
     }

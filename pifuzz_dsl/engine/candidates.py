@@ -10,10 +10,16 @@ seed, the direction and the pool index, and memoised: every oracle that asks for
 k-th unrelaxed candidate of pool state i gets the same one. That is what makes the
 paper's guaranteed inclusions (RuleSeedBug ⊆ MMSeedBugBasic, MMSeedBug2Bug ⊆ MMBug)
 hold exactly on a campaign's records.
+
+An operation applied with the same parameters and picks as an earlier sample of the
+stream gives the same view, so its state is not built again (``adapter.from_view``, the
+dearest part of a sample): the earlier outcome is reused, counted again if it was a
+rejection. The draws are the same either way, so the stream does not change.
 """
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -64,6 +70,8 @@ class CandidateStream:
     by_operation: Counter[tuple[str, str]] = field(default_factory=Counter)
     """Rejections per (operation, kind), for the report's breakdown per operation."""
     _view: dict[str, Any] | None = None
+    _realised: dict[str, Candidate | Rejection] = field(default_factory=dict)
+    """Outcome of ``from_view`` by (operation, params, picks): a repeat is not rebuilt."""
 
     def __len__(self) -> int:
         return self.budget if self.operators else 0
@@ -87,10 +95,39 @@ class CandidateStream:
             self.rejections[kind] += 1
             self.by_operation[op.name, kind] += 1
             return Rejection(op.name, kind, result.reason)
+        key = _draw_key(op.name, result.params, result.picked)
+        earlier = self._realised.get(key)
+        if earlier is not None:
+            if isinstance(earlier, Rejection):
+                self.rejections["adapter"] += 1
+                self.by_operation[op.name, "adapter"] += 1
+            return earlier
         try:
             state = self.adapter.from_view(self.state, result.view)
         except CandidateRejected as err:
             self.rejections["adapter"] += 1
             self.by_operation[op.name, "adapter"] += 1
-            return Rejection(op.name, "adapter", err.reason)
-        return Candidate(state, op.name, dict(result.params), dict(result.picked))
+            outcome: Candidate | Rejection = Rejection(op.name, "adapter", err.reason)
+        else:
+            outcome = Candidate(state, op.name, dict(result.params), dict(result.picked))
+        if key is not None:
+            self._realised[key] = outcome
+        return outcome
+
+
+def _draw_key(operation: str, params: Any, picked: Any) -> str | None:
+    """What determines an operation's result on the stream's state (None: a value that
+    has no JSON form, never reused)."""
+    try:
+        return json.dumps([operation, params, picked], sort_keys=True, separators=(",", ":"),
+                          default=_plain)
+    except (TypeError, ValueError):
+        return None
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"{type(x).__name__} is not JSON")

@@ -58,6 +58,8 @@ class StateJudgement:
     steps: int = 0
     errors: list[dict[str, str]] = field(default_factory=list)
     """Environment faults, one per oracle that aborted: ``oracle``, ``kind``, ``error``."""
+    duplicates_skipped: dict[str, int] = field(default_factory=dict)
+    """Per oracle, repeated hits counted but not reported (``OracleResult``)."""
 
 
 def judge_state(context: OracleContext, oracles: list[str], entry: PoolEntry) -> StateJudgement:
@@ -69,6 +71,7 @@ def judge_state(context: OracleContext, oracles: list[str], entry: PoolEntry) ->
     seconds: dict[str, float] = {}
     findings: list[Finding] = []
     errors: list[dict[str, str]] = []
+    skipped: dict[str, int] = {}
     for name in oracles:
         started = time.monotonic()
         try:
@@ -84,6 +87,8 @@ def judge_state(context: OracleContext, oracles: list[str], entry: PoolEntry) ->
         seconds[name] = time.monotonic() - started
         verdicts[name] = result.flagged
         findings.extend(result.findings)
+        if result.duplicates_skipped:
+            skipped[name] = result.duplicates_skipped
     rejections: Counter[str] = Counter()
     by_operation: Counter[tuple[str, str]] = Counter()
     for stream in (evaluation.unrelaxed, evaluation.relaxed):
@@ -99,6 +104,7 @@ def judge_state(context: OracleContext, oracles: list[str], entry: PoolEntry) ->
         rollouts=context.rollouts.stats.rollouts - before[0],
         steps=context.rollouts.stats.steps - before[1],
         errors=errors,
+        duplicates_skipped=skipped,
     )
 
 

@@ -20,10 +20,12 @@ compute the true P*_φ, its value is recorded beside the verdict.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
+import numpy as np
 from pydantic import BaseModel
 
 from pifuzz_dsl.engine.adapter import (
@@ -65,6 +67,10 @@ class OracleSettings:
     """MMBugSound's significance level: its chance of reporting a state that is no bug."""
     confirm_seeds: int = 100
     """Fresh seeds, disjoint from ``phi_seeds``, on which MMBugSound tests its witness."""
+    record_duplicates: bool = False
+    """Report every MMSeedBugExt hit, also a candidate that realises a state an earlier
+    candidate of the same pool state already realised (a duplicate record); False: such
+    repeats are counted (``OracleResult.duplicates_skipped``), not reported."""
 
 
 @dataclass
@@ -87,6 +93,8 @@ class OracleResult:
     flagged: bool
     findings: list[Finding] = field(default_factory=list)
     candidates_tried: int = 0
+    duplicates_skipped: int = 0
+    """Hits not reported because an earlier candidate realised the same state."""
 
 
 @dataclass
@@ -125,6 +133,13 @@ class StateEvaluation:
         )
         self.phi_seeds = derive_seeds(ctx.master_seed, ctx.settings.phi_seeds, "phi", entry.index)
         self._runs: dict[tuple[Any, int], Run] = {}
+        self.first_of: dict[str, dict[int, int]] = {}
+        """Per stream direction, candidate index -> the earlier candidate that realised the
+        same state (filled by ``scan(distinct=True)``)."""
+        self._seen: dict[str, dict[str, int]] = {}
+        self._state_keys: dict[int, str] = {}
+        """JSON key by ``id`` of a candidate state (the streams keep every candidate alive
+        while this evaluation lives, so an id is never reused meanwhile)."""
         self._solvable: dict[int, bool] = {}
         self._confirm_seeds: list[int] | None = None
 
@@ -184,6 +199,7 @@ class StateEvaluation:
         accept: Callable[[Candidate, list[Run]], bool],
         *,
         stop_at_first: bool,
+        distinct: bool = False,
     ) -> tuple[list[tuple[int, Candidate, list[Run]]], int]:
         """Candidates (in order) whose runs under ``seeds`` satisfy ``accept``.
 
@@ -191,7 +207,12 @@ class StateEvaluation:
         chunk: a full chunk of 64 would run up to 63 candidates past an early hit, more
         work than the one-at-a-time loop does, while the doubling wastes at most as many
         runs as it needed. Batch sizes never change the verdict: candidates are judged
-        in stream order either way."""
+        in stream order either way.
+
+        ``distinct``: a candidate whose state equals an earlier candidate's (same JSON,
+        ``first_of``) is not rolled out again: it takes the earlier one's runs, which are
+        the runs it would get (a run is a function of state and seed), so the hits are the
+        same, at the cost of one JSON key per candidate instead of its rollouts."""
         hits: list[tuple[int, Candidate, list[Run]]] = []
         chunk = max(1, self.ctx.settings.chunk)
         size = 1 if stop_at_first else chunk
@@ -202,7 +223,9 @@ class StateEvaluation:
             tried = min(start + size, len(stream))
             start += size
             size = min(chunk, size * 2)
-            requests = [((direction, k), c.state, seed) for k, c in items for seed in seeds]
+            alias = self._distinct(direction, items) if distinct else {}
+            requests = [((direction, alias.get(k, k)), c.state, seed)
+                        for k, c in items for seed in seeds]
             runs = self.runs(requests)
             n = len(seeds)
             for j, (k, cand) in enumerate(items):
@@ -212,6 +235,33 @@ class StateEvaluation:
                     if stop_at_first:
                         return hits, k + 1
         return hits, tried
+
+
+    def _distinct(self, direction: str, items: list[tuple[int, Candidate]]) -> dict[int, int]:
+        """``{k: first}`` for the candidates of ``items`` whose state an earlier one
+        (of this pool state and stream) already realised."""
+        seen = self._seen.setdefault(direction, {})
+        first_of = self.first_of.setdefault(direction, {})
+        to_json = self.ctx.adapter.state_to_json
+        for k, cand in items:
+            # A repeated draw is the very same Candidate (CandidateStream): its key is known.
+            key = self._state_keys.get(id(cand.state))
+            if key is None:
+                key = json.dumps(to_json(cand.state), sort_keys=True, separators=(",", ":"),
+                                 default=_plain_json)
+                self._state_keys[id(cand.state)] = key
+            first = seen.setdefault(key, k)
+            if first != k:
+                first_of[k] = first
+        return first_of
+
+
+def _plain_json(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"{type(x).__name__} is not JSON")
 
 
 def confirmation_seeds(master: int, index: int, n: int, exclude: list[int]) -> list[int]:
@@ -469,8 +519,11 @@ class MMSeedBugExt(Oracle):
             return OracleResult(False)
         seed = ev.entry.seed
         hits, tried = ev.scan(
-            ev.relaxed, "relax", [seed], lambda c, runs: ev.failed(runs[0]), stop_at_first=False
+            ev.relaxed, "relax", [seed], lambda c, runs: ev.failed(runs[0]), stop_at_first=False,
+            distinct=True,
         )
+        repeats = ev.first_of.get("relax", {})
+        kept = [h for h in hits if ev.ctx.settings.record_duplicates or h[0] not in repeats]
         findings = [
             self.finding(
                 cand.state,
@@ -487,9 +540,10 @@ class MMSeedBugExt(Oracle):
                 },
                 witness=cand,
             )
-            for k, cand, runs in hits
+            for k, cand, runs in kept
         ]
-        return OracleResult(bool(findings), findings, candidates_tried=tried)
+        return OracleResult(bool(findings), findings, candidates_tried=tried,
+                            duplicates_skipped=len(hits) - len(kept))
 
 
 class MMBug(Oracle):

@@ -15,9 +15,12 @@ Versions (``record_version`` in ``campaign.json`` and ``summary.json``):
   formats (``pool.jsonl``, ``bugs.jsonl``, ``errors.jsonl``) are version 1's with optional
   fields added, so one reader reads both, and a version 1 folder resumed by this pifuzz
   (which keeps its ``campaign.json`` at version 1) stays readable as a whole. A version 2
-  campaign may leave duplicate MMSeedBugExt records out (``options.record_duplicates``
-  false, the default): the summary still counts them (``oracles.*.bugs``), so readers take
-  bug counts from the summary, never from the number of lines.
+  campaign leaves duplicate MMSeedBugExt records out unless ``options.record_duplicates``
+  (``fuzz --record-duplicates``): a candidate that realises a state an earlier candidate
+  of the same pool state realised is counted in its pool record
+  (``judgement.duplicates_skipped``) and the summary (``oracles.*.duplicates_skipped``)
+  instead; ``bugs`` counts the records written. A duplicate that is not an exact repeat
+  (equal within the dedup tolerance only) is still written and marked ``duplicate_of``.
 
 A version newer than this pifuzz knows is refused with a message (its fields may mean
 something this reader cannot check). The JSONL records are kept as plain dicts where
@@ -125,8 +128,8 @@ class CampaignOptions(_Record):
     chunk: _Positive | None = None
     batched: bool = True
     record_duplicates: bool = True
-    """Every duplicate bug record is written (version 1 always did); false: duplicate
-    MMSeedBugExt records are counted in the summary but not written."""
+    """Every duplicate bug record is written (version 1, which has no such field, always
+    did); false: repeated MMSeedBugExt hits are counted, not written."""
     allowed_adapter_modules: list[str] = []
     allowed_policy_modules: list[str] = []
 
@@ -169,9 +172,8 @@ class Judgement(_Record):
     errors: _Count = 0
     bugs: _Count
     """Bug records written for this state (what ``reopen`` checks a cut file against)."""
-    duplicates_skipped: _Count = 0
-    """Duplicate bug reports counted but not written (version 2, ``record_duplicates``
-    false)."""
+    duplicates_skipped: dict[str, int] = {}
+    """Per oracle, repeated hits counted but not written (version 2, absent when none)."""
 
 
 class PoolRecord(_Record):
@@ -308,7 +310,7 @@ class OracleSummary(_Record):
     seconds: float | None = None
     seconds_per_state: float | None = None
     duplicates_skipped: _Count = 0
-    """Duplicate reports not written (counted in ``bugs``); version 2."""
+    """Repeated hits counted but not written (not in ``bugs``); version 2."""
 
 
 class Summary(_File):

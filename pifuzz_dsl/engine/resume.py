@@ -235,7 +235,8 @@ def campaign_elapsed(records: dict[str, Any]) -> float:
 def remember_limits(root: Path, meta: dict[str, Any], options: Any, records: dict[str, Any],
                     pool_size: int | None, time_limit: float | None) -> list[str]:
     """Limits of a resumed campaign: ``--pool-size`` and ``--time-limit`` as given now,
-    else the ones the campaign was started (or last resumed) with. ``campaign.json``'s
+    else the ones the campaign was started (or last resumed) with; ``record_duplicates``
+    always the campaign's. ``campaign.json``'s
     ``options.time_limit`` is the campaign's total time: a remembered one continues
     until the campaign as a whole has run that long, and a new ``--time-limit T`` (this
     session's, as ``--help`` says) is recorded as the time so far plus T. Sets
@@ -263,6 +264,16 @@ def remember_limits(root: Path, meta: dict[str, Any], options: Any, records: dic
                          f"it: {left:.0f} s left (give --time-limit to run longer)")
     else:
         total = round(elapsed + float(time_limit), 3)
+    # Records are written one way through a campaign: a folder that kept duplicates (all
+    # version 1 folders did) keeps them, one that counted them goes on counting.
+    record_duplicates = recorded.get("record_duplicates", True)
+    if isinstance(record_duplicates, bool) and record_duplicates != getattr(
+            options, "record_duplicates", record_duplicates):
+        options.record_duplicates = record_duplicates
+        notes.append(("duplicate MMSeedBugExt records are written, as the campaign did"
+                      if record_duplicates else "duplicate MMSeedBugExt records are counted, "
+                      "not written, as the campaign did") + " (--record-duplicates is the "
+                     "campaign's, not the session's)")
     updated = dict(recorded, pool_size=options.pool_size, time_limit=total)
     if updated != recorded:
         write_json_atomic(root / CAMPAIGN_FILE, {**meta, "options": updated})

@@ -39,6 +39,8 @@ ROOT = Path(__file__).resolve().parents[2]
 V1 = ROOT / "tests" / "fixtures" / "campaigns" / "v1"
 FOLDERS = sorted(p for p in V1.iterdir() if p.is_dir())
 WEAK_DQN = "tests/fixtures/policies/highway_dqn_50k.zip"
+SPEC_V0 = "specs/highway_v0.relax"
+"""The fixtures ran specs/highway.relax when it was the v0 traffic (now highway_v0.relax)."""
 TIMING = {"elapsed_s", "oracle_seconds"}
 """Fields that depend on the machine's speed, not on the campaign."""
 
@@ -95,22 +97,35 @@ def test_a_version_1_folder_reports(folder: Path, tmp_path: Path) -> None:
 def test_a_version_1_folder_replays_every_record_verified(folder: Path, tmp_path: Path) -> None:
     """The fixtures' absolute paths (``policy.resolved``, ``trust.spec_file``) no longer
     exist: a moved campaign finds its policy by its relative source, from the repository."""
-    root = copy_of(folder, tmp_path)
-    done = subprocess.run(
-        [sys.executable, "-m", "pifuzz_dsl.cli.main", "replay", str(root), "--all"],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
-    )
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    out = replay_all(copy_of(folder, tmp_path))
     n = len(lines(folder / BUGS_FILE))
-    assert f"{n} of {n} bug records reproduced ({n} verified, 0 failed" in " ".join(
-        done.stdout.split()), done.stdout[-3000:]
+    assert f"{n} of {n} bug records reproduced ({n} verified, 0 failed" in out, out[-3000:]
 
 
 # -- behaviour is unchanged: the same command gives the same bugs -----------------------------
 FIXTURE_COMMANDS = {
     "highway_seed9": ["--pool-size", "2", "--seed", "9"],
-    "highway_ext_seed23": ["--pool-size", "1", "--seed", "23", "--oracle", "mmseedbugext"],
+    "highway_ext_seed23": ["--pool-size", "1", "--seed", "23", "--oracle", "mmseedbugext",
+                           "--record-duplicates"],
 }
+
+
+def fuzz(out: Path, *args: str) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "pifuzz_dsl.cli.main", "fuzz", SPEC_V0, "--policy", WEAK_DQN,
+         *args, "--quiet", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+
+
+def replay_all(root: Path) -> str:
+    done = subprocess.run(
+        [sys.executable, "-m", "pifuzz_dsl.cli.main", "replay", str(root), "--all"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return " ".join(done.stdout.split())
 
 
 @pytest.mark.timeout(600)
@@ -120,12 +135,7 @@ def test_the_fixture_campaign_run_again_writes_the_same_bugs(folder: Path,
     """bugs.jsonl of the same seed is identical to version 1's apart from timing; the
     pool records too, apart from timing and the judgement's cost counters."""
     out = tmp_path / "again"
-    done = subprocess.run(
-        [sys.executable, "-m", "pifuzz_dsl.cli.main", "fuzz", "specs/highway.relax",
-         "--policy", WEAK_DQN, *FIXTURE_COMMANDS[folder.name], "--quiet", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
+    fuzz(out, *FIXTURE_COMMANDS[folder.name])
     old, new = lines(folder / BUGS_FILE), lines(out / BUGS_FILE)
     assert [without(b, TIMING) for b in new] == [without(b, TIMING) for b in old]
     cost = TIMING | {"judgement"}
@@ -240,3 +250,31 @@ def test_the_store_refuses_to_write_a_campaign_record_readers_would_refuse(
     with pytest.raises(RecordError, match=r"campaign.json: master_seed: Field required"):
         CampaignStore.create(tmp_path / "c", {"oracles": []}, {})
     assert not (tmp_path / "c" / CAMPAIGN_FILE).exists()
+
+
+# -- duplicates are counted, not written, unless asked for (version 2) -------------------------
+@pytest.mark.timeout(600)
+def test_without_record_duplicates_only_the_first_of_each_repeat_is_written(
+        tmp_path: Path) -> None:
+    """The version 1 fixture holds one MMSeedBugExt bug and 38 repeats of it; run again
+    without --record-duplicates the campaign writes the bug alone (the same record), counts
+    the 38, judges the state the same way, and replays."""
+    folder = V1 / "highway_ext_seed23"
+    out = tmp_path / "nodup"
+    fuzz(out, "--pool-size", "1", "--seed", "23", "--oracle", "mmseedbugext")
+    old, new = lines(folder / BUGS_FILE), lines(out / BUGS_FILE)
+    firsts = [b for b in old if b["duplicate_of"] is None]
+    assert [without(b, TIMING) for b in new] == [without(b, TIMING) for b in firsts]
+    summary = records.read_summary(out)
+    assert summary is not None
+    ext = summary.oracles["mmseedbugext"]
+    assert ext.duplicates_skipped == len(old) - len(firsts) == 38
+    assert ext.bugs == len(new) and ext.flagged_states == 1
+    pool = lines(out / POOL_FILE)[0]
+    assert pool["judgement"]["duplicates_skipped"] == {"mmseedbugext": 38}
+    assert pool["judgement"]["bugs"] == len(new)
+    assert pool["verdicts"] == lines(folder / POOL_FILE)[0]["verdicts"]
+    assert pool["judgement"]["rollouts"] < lines(folder / POOL_FILE)[0]["judgement"]["rollouts"]
+    assert read_campaign_meta(out).options.record_duplicates is False
+    n = len(new)
+    assert f"{n} of {n} bug records reproduced ({n} verified" in replay_all(out)
