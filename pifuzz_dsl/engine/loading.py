@@ -349,6 +349,13 @@ def spec_policy(loaded: LoadedSpec) -> tuple[str, trust.Trust] | None:
             named, Path(loaded.source).resolve().parent)
         if found is not None:
             return str(found), trust.Trust()
+        # lint's RLX216 says the same: where it was looked for, and what to do
+        where = (_decl_site(Path(loaded.source), "policy")
+                 if Path(loaded.source).suffix == ".relax" else f"{loaded.source} (field `policy`)")
+        raise LoadError(f"{where}: policy file {named!r} not found (looked for it in the "
+                        f"spec's folder {spec_file.parent}, the current folder {Path.cwd()} "
+                        "and every folder above the spec's); fix the path (relative to the "
+                        "spec's folder) or pass --policy")
     return str(candidate), trust.Trust()
 
 
