@@ -38,9 +38,11 @@ from envs.highway.dynamics import (
     ON,
     REWARD_CRASH,
     REWARD_SUCCESS,
+    TRAFFIC_ENTRY,
     HighwayState,
     StateBatch,
     StepOutcome,
+    check_traffic,
     normalize_seed,
     random_initial_state,
     step_batch,
@@ -110,10 +112,13 @@ class HighwaySimulator(NarrowAdapter):
     schema: ClassVar = SCHEMA
     gamma: float = GAMMA
 
-    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS) -> None:
+    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS, traffic: str = TRAFFIC_ENTRY) -> None:
+        """``traffic``: ``"entry"`` (``pifuzz/Highway-v0``) or ``"stochastic"`` (``-v1``;
+        a spec selects it with ``adapter "...:HighwayAdapter" { traffic: "stochastic" }``)."""
         if max_steps < 1:
             raise ValueError(f"max_steps must be ≥ 1, got {max_steps}")
         self.max_steps = max_steps
+        self.traffic = check_traffic(traffic)
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
         self._state: HighwayState | None = None
@@ -147,7 +152,9 @@ class HighwaySimulator(NarrowAdapter):
         state = self._current()
         if self._done:
             raise RuntimeError("the run has ended; set_state() to start another")
-        nxt, outcome = step_scalar(state, int(np.asarray(action).reshape(())), self._seed)
+        nxt, outcome = step_scalar(
+            state, int(np.asarray(action).reshape(())), self._seed, self.traffic
+        )
         self._state = nxt
         self._steps += 1
         result: Outcome | None = _OUTCOME.get(outcome)
@@ -269,7 +276,7 @@ class HighwaySimulator(NarrowAdapter):
             actions = np.asarray(act(obs)).reshape(-1).astype(np.int64)
             if actions.shape[0] != live.size:
                 raise ValueError(f"act returned {actions.shape[0]} actions for {live.size} runs")
-            batch, codes = step_batch(batch, actions, seed_arr[live])
+            batch, codes = step_batch(batch, actions, seed_arr[live], self.traffic)
             steps += 1
             column = np.full(n, -1, dtype=np.int64)
             column[live] = actions
@@ -291,11 +298,11 @@ class HighwaySimulator(NarrowAdapter):
 
     def solvable(self, state: HighwayState, seed: int) -> bool:
         """Does some action sequence reach cell 100 within the horizon under ``seed``?"""
-        return search.winning_actions(state, normalize_seed(seed), self.max_steps) is not None
+        return self.winning_actions(state, seed) is not None
 
     def winning_actions(self, state: HighwayState, seed: int) -> list[int] | None:
         """A succeeding action sequence under ``seed`` (a witness for ``solvable``)."""
-        return search.winning_actions(state, normalize_seed(seed), self.max_steps)
+        return search.winning_actions(state, normalize_seed(seed), self.max_steps, self.traffic)
 
     def search_winning_actions(
         self,
@@ -313,7 +320,7 @@ class HighwaySimulator(NarrowAdapter):
         del budget, act, reference
         start = time.perf_counter()
         actions, nodes = search.winning_actions_counted(
-            state, normalize_seed(seed), self.max_steps
+            state, normalize_seed(seed), self.max_steps, self.traffic
         )
         return SearchResult(
             found=actions is not None,
@@ -327,7 +334,7 @@ class HighwaySimulator(NarrowAdapter):
     def min_failure_probability(self, state: HighwayState) -> float:
         """P*_φ(s), exact (expectimax over the re-entry events; see ``search``). Under
         stochastic traffic only within a node budget, else ``ExactValueUnavailable``."""
-        return search.min_failure_probability(state, self.max_steps)
+        return search.min_failure_probability(state, self.max_steps, self.traffic)
 
 
 class HighwayAdapter(wrapper_class(HighwaySimulator)):  # type: ignore[misc]
