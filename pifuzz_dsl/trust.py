@@ -767,11 +767,14 @@ def _folder_import(folder: SpecFolder) -> Any:
     import builtins
 
     plain = builtins.__import__
+    beside: dict[str, bool] = {}  # an import inside a hot function asks again and again
 
     def folder_import(name: str, globals: Any = None, locals: Any = None,
                       fromlist: Any = (), level: int = 0) -> Any:
         top = name.partition(".")[0]
-        if level != 0 or not top.isidentifier() or folder.locate(top) is None:
+        if level == 0 and top not in beside:
+            beside[top] = top.isidentifier() and folder.locate(top) is not None
+        if level != 0 or not beside[top]:
             return plain(name, globals, locals, fromlist, level)
         module = plain(f"{folder.package}.{name}", globals, locals, fromlist, 0)
         return module if fromlist else sys.modules[f"{folder.package}.{top}"]
