@@ -68,12 +68,18 @@ def is_bookkeeping(key: object) -> bool:
     return isinstance(key, str) and key.startswith("_")
 
 
+def _numpy_hint(x: Any) -> str:
+    """A numpy scalar is the usual slip in an adapter's view: say how to fix it."""
+    return " (a numpy value: convert it with int(), float() or bool())" \
+        if type(x).__module__ == "numpy" else ""
+
+
 def _number(x: Any, t: IntType | FloatType, steps: tuple[Step, ...]) -> None:
     if isinstance(x, bool) or not isinstance(x, (int, float)):
         kind = "an int" if isinstance(t, IntType) else "a number"
-        raise ViewError(format_path(steps), f"{x!r} is not {kind}")
+        raise ViewError(format_path(steps), f"{x!r} is not {kind}{_numpy_hint(x)}")
     if isinstance(t, IntType) and not isinstance(x, int):
-        raise ViewError(format_path(steps), f"{x!r} is not an int")
+        raise ViewError(format_path(steps), f"{x!r} is not an int{_numpy_hint(x)}")
     if isinstance(x, float) and not math.isfinite(x):
         raise ViewError(format_path(steps), f"{x!r} is not finite")
     if not t.lo <= x <= t.hi:
@@ -132,7 +138,7 @@ def check_value(x: Any, t: FieldType, steps: tuple[Step, ...]) -> None:
         _number(x, t, steps)  # type: ignore[arg-type]
     elif kind == "bool":
         if x is not True and x is not False:
-            raise ViewError(format_path(steps), f"{x!r} is not a bool")
+            raise ViewError(format_path(steps), f"{x!r} is not a bool{_numpy_hint(x)}")
     elif isinstance(t, RecordType):
         _record(x, t, steps)
     elif isinstance(t, (ListType, SetType)):

@@ -6,7 +6,9 @@ it is instantiated (`as_env_adapter_class`, called by ``engine.loading.load_adap
 an old `EnvAdapter` subclass passes through untouched, a narrow one is wrapped. The
 wrapper supplies what the schema determines:
 
-* ``to_view``: a deep copy of ``read_view`` (the caller may mutate it);
+* ``to_view``: a deep copy of ``read_view`` (the caller may mutate it), checked against
+  the schema (a view the adapter itself gets wrong, such as a numpy int for an ``int``,
+  is a ``ValueError`` that says so, not a rejection of every candidate);
 * ``from_view``: validate the candidate view, diff it against the state's
   (`diff_views`: bounds, types, lengths, read-only marks, identities, bookkeeping keys;
   each failure a `ViewError`, i.e. a `CandidateRejected` naming the path), return the
@@ -30,6 +32,7 @@ import numpy as np
 
 from pifuzz_dsl.domain.diff import diff_views
 from pifuzz_dsl.domain.protocol import NarrowAdapter
+from pifuzz_dsl.domain.validation import ViewError, validate_view
 from pifuzz_dsl.engine.adapter import EnvAdapter, State, StepResult, View
 
 CAPABILITIES = ("rollout_batch", "solvable", "min_failure_probability", "search_winning_actions")
@@ -101,7 +104,15 @@ class NarrowEnvAdapter(EnvAdapter):
 
     # -- what the schema derives -------------------------------------------------------
     def to_view(self, state: State) -> View:
-        return copy.deepcopy(self.inner.read_view(state))
+        view = self.inner.read_view(state)
+        try:  # once per state: a candidate's view is checked against what this one says
+            validate_view(self.inner.schema, view)
+        except ViewError as err:  # the adapter's own mistake, not a candidate's
+            raise ValueError(
+                f"{type(self.inner).__qualname__}.read_view gives a view that breaks its own "
+                f"schema: {err.reason}"
+            ) from None
+        return copy.deepcopy(view)
 
     def from_view(self, state: State, view: View) -> State:
         diff = diff_views(self.inner.schema, self.inner.read_view(state), view)

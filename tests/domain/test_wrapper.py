@@ -133,3 +133,21 @@ def test_the_default_vector_summarises_sets_in_schema_order() -> None:
     assert empty.tolist() == [0.0] * 9
     picture = wrap(ToyNarrow()).render(ToyAdapter().random_init(np.random.default_rng(0)))
     assert picture.dtype == np.uint8 and picture.ndim == 3 and picture.shape[2] == 3
+
+
+class NumpyViews(ToyNarrow):
+    """A slip users make: numpy scalars in the view."""
+
+    def read_view(self, state):  # type: ignore[no-untyped-def]
+        view = super().read_view(state)
+        view["agent"]["cell"] = np.int64(view["agent"]["cell"])
+        return view
+
+
+def test_an_adapters_own_bad_view_is_its_error_with_a_hint() -> None:
+    adapter = wrap(NumpyViews())
+    state = adapter.random_init(np.random.default_rng(5))
+    with pytest.raises(ValueError, match=r"NumpyViews\.read_view gives a view that breaks its "
+                       r"own schema: agent\.cell: .* is not an int \(a numpy value") as caught:
+        adapter.to_view(state)
+    assert not isinstance(caught.value, CandidateRejected)
