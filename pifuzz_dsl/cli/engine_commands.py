@@ -157,6 +157,16 @@ def fuzz(
         bool,
         typer.Option("--plain", help="One rollout at a time (no batching); same verdicts, slower."),
     ] = False,
+    record_duplicates: Annotated[
+        bool,
+        typer.Option(
+            "--record-duplicates",
+            help="Also write a bug record for each MMSeedBugExt candidate that realises a "
+            "state already judged for the pool state (a duplicate; by default they are "
+            "counted in summary.json, not written, and not rolled out again). A resumed "
+            "campaign keeps the setting it started with.",
+        ),
+    ] = False,
     trust_pickle: Annotated[bool, typer.Option("--trust-pickle", help=TRUST_PICKLE_HELP)] = False,
     allow_adapter_module: Annotated[
         list[str] | None,
@@ -278,7 +288,8 @@ def fuzz(
         pool_size=pool_size, plain=plain, alpha=alpha, step_timeout=step_timeout,
         preflight=not no_preflight, skip_checks=frozenset(skipped), trust_pickle=trust_pickle,
         adapter_prefixes=allowed, policy_prefixes=policy_allowed, executor=executor_name,
-        workers=workers, address=address)
+        workers=workers, address=address,
+        options_extra={"record_duplicates": record_duplicates})
 
     def on_note(note: str) -> None:
         err_console.print(f"note: {escape(note)}", highlight=False, soft_wrap=True)

@@ -22,7 +22,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -49,9 +49,34 @@ from pifuzz_dsl.engine.rollout import Rollouts
 from pifuzz_dsl.engine.store import BUGS_FILE, ERRORS_FILE, POOL_FILE, CampaignStore
 from pifuzz_dsl.policies.base import PolicyCallError
 
+if TYPE_CHECKING:
+    from pifuzz_dsl.compiler.runtime import CompiledSpec
+    from pifuzz_dsl.engine.candidates import Operator
+    from pifuzz_dsl.policies.base import Policy
+
 
 class CampaignError(Exception):
     """A campaign cannot start as configured (a user-facing message)."""
+
+
+class CompiledOperations(Protocol):
+    """What a campaign reads of a compiled spec: its settings and operators
+    (``compiler.runtime.CompiledSpec``; tests hand in lighter specs of their own)."""
+
+    @property
+    def settings(self) -> Any: ...
+
+    @property
+    def relaxations(self) -> list[Operator]: ...
+
+    @property
+    def unrelaxations(self) -> list[Operator]: ...
+
+
+class Actor(Protocol):
+    """What a campaign calls of a policy (``policies.base.Policy`` has more)."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass
@@ -101,7 +126,7 @@ def resolve_oracles(requested: list[str] | None, adapter: EnvAdapter) -> list[st
 
 
 def build_oracle_context(
-    compiled: Any, adapter: EnvAdapter, policy: Any, options: CampaignOptions
+    compiled: CompiledOperations, adapter: EnvAdapter, policy: Actor, options: CampaignOptions
 ) -> OracleContext:
     """The oracles' view of a campaign; built the same way in the campaign's process and
     in every worker, so that all of them judge states identically."""
@@ -153,9 +178,9 @@ class Progress:
 
 @dataclass
 class Campaign:
-    compiled: Any
+    compiled: CompiledOperations
     adapter: EnvAdapter
-    policy: Any
+    policy: Actor
     options: CampaignOptions
     store: CampaignStore | None = None
     tallies: dict[str, OracleTally] = field(default_factory=dict)
@@ -521,7 +546,8 @@ def _resolved(source: str) -> str | None:
 
 
 def campaign_metadata(
-    compiled: Any, options: CampaignOptions, policy: Any, spec_source: str, policy_source: str
+    compiled: CompiledSpec, options: CampaignOptions, policy: Policy, spec_source: str,
+    policy_source: str,
 ) -> dict[str, Any]:
     """What ``campaign.json`` says: enough to reproduce the campaign."""
     import gymnasium
