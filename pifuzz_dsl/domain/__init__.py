@@ -12,7 +12,10 @@ protocol, the wrapper that makes it an ``EnvAdapter``, and reusable adapter base
 """
 
 from pifuzz_dsl.domain.diff import Change, ElementChange, SetChange, ViewDiff, diff_views
+from pifuzz_dsl.domain.gym_adapter import GymAdapter
 from pifuzz_dsl.domain.protocol import NarrowAdapter
+from pifuzz_dsl.domain.replay import Recipe, ReplayAdapter
+from pifuzz_dsl.domain.snapshot import SnapshotAdapter, keyed_rng
 from pifuzz_dsl.domain.validation import ViewError, format_path, validate_view
 from pifuzz_dsl.domain.vector import default_state_vector, fallback_render
 from pifuzz_dsl.domain.wrapper import as_env_adapter_class, wrap
@@ -20,8 +23,12 @@ from pifuzz_dsl.domain.wrapper import as_env_adapter_class, wrap
 __all__ = [
     "Change",
     "ElementChange",
+    "GymAdapter",
     "NarrowAdapter",
+    "Recipe",
+    "ReplayAdapter",
     "SetChange",
+    "SnapshotAdapter",
     "ViewDiff",
     "ViewError",
     "as_env_adapter_class",
@@ -29,6 +36,7 @@ __all__ = [
     "diff_views",
     "fallback_render",
     "format_path",
+    "keyed_rng",
     "validate_view",
     "wrap",
 ]
