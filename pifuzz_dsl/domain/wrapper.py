@@ -79,9 +79,19 @@ class NarrowEnvAdapter(EnvAdapter):
     def max_steps(self) -> int:
         return self.inner.max_steps
 
+    @max_steps.setter
+    def max_steps(self, steps: int) -> None:
+        """A spec's ``max_steps`` setting (and preflight, bench, the contract) shortens
+        the horizon by assignment, as on any ``EnvAdapter``: it is the simulator's."""
+        self.inner.max_steps = steps
+
     @property  # type: ignore[override]
     def gamma(self) -> float:
         return self.inner.gamma
+
+    @gamma.setter
+    def gamma(self, value: float) -> None:
+        self.inner.gamma = value
 
     # -- the simulator -------------------------------------------------------------------
     def random_init(self, rng: np.random.Generator) -> State:

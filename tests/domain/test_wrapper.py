@@ -151,3 +151,19 @@ def test_an_adapters_own_bad_view_is_its_error_with_a_hint() -> None:
                        r"own schema: agent\.cell: .* is not an int \(a numpy value") as caught:
         adapter.to_view(state)
     assert not isinstance(caught.value, CandidateRejected)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 2**31 - 1), st.integers(1, 6))
+def test_a_horizon_set_on_the_wrapper_is_the_simulators(init_seed: int, seed: int,
+                                                       horizon: int) -> None:
+    """A spec's ``max_steps`` is assigned to the adapter (campaign, preflight, bench):
+    on a wrapped adapter it must reach the simulator, so runs stop where the hand-written
+    adapter's do."""
+    old, new = ToyAdapter(), wrap(ToyNarrow())
+    old.max_steps = new.max_steps = horizon
+    assert new.max_steps == horizon
+    state = old.random_init(np.random.default_rng(init_seed))
+    run = single_rollout(new, policy, state, seed)
+    assert run == single_rollout(old, policy, state, seed)
+    assert run.steps <= horizon
