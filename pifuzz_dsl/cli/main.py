@@ -19,6 +19,7 @@ from pifuzz_dsl.cli import (
     lang_commands,
     regress_commands,
     report_commands,
+    retrain_commands,
     search_commands,
 )
 
@@ -46,6 +47,7 @@ search_commands.register(app)
 bench_commands.register(app)
 crosscheck_commands.register(app)
 regress_commands.register(app)
+retrain_commands.register(app)
 adapter_commands.register(app)
 init_commands.register(app)
 
