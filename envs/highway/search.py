@@ -38,11 +38,15 @@ small as it can while staying exact:
   (their probabilities add) before they are valued.
 
 That is still exponential in the number of cars that leave during a run (each leaving
-car multiplies the tree by up to ~100), so the exact value has a node budget
-(``STOCHASTIC_NODE_BUDGET`` value computations, a count, not a time: the answer does not
-depend on the machine). A state that needs more raises ``ExactValueUnavailable`` (a
-``NotImplementedError``): PerfectBug then records no ``p_star_exact`` for it; its verdict,
-the per-seed optimum over the φ seeds, never needs P*_φ.
+car multiplies the tree by up to ~100), so the exact value has a work budget
+(``STOCHASTIC_NODE_BUDGET`` nodes valued or children built, a count, not a time: the
+answer does not depend on the machine). A state that needs more raises
+``ExactValueUnavailable`` (a ``NotImplementedError``): PerfectBug then records no
+``p_star_exact`` for it; its verdict, the per-seed optimum over the φ seeds, never needs
+P*_φ. Measured on the pool of a v1 campaign (seed 1): states early on the road exceed any
+budget that fits a campaign (2,000 node values took 10–60 s per state under load), so in
+practice only states near the end of the road, or with no car left to re-enter in time,
+get an exact P*_φ.
 """
 
 from __future__ import annotations
@@ -219,8 +223,9 @@ class Expectimax:
 
 # -- PerfectBug under stochastic traffic ------------------------------------------------
 
-STOCHASTIC_NODE_BUDGET = 2_000
-"""Node values ``StochasticExpectimax`` may compute for one query before it gives up."""
+STOCHASTIC_NODE_BUDGET = 20_000
+"""Work (node values plus children built) ``StochasticExpectimax`` may spend on one query
+before it gives up: about 0.1–0.3 s."""
 
 Timer = tuple[int, int, int]  # lane, speed, steps until the car leaves the road
 SNode = tuple[int, int, int, tuple[Car, ...], tuple[Timer, ...], tuple[Wait, ...], int]
@@ -271,7 +276,16 @@ class StochasticExpectimax:
         self.memo: dict[SNode, float] = {}
         self.budget = budget
         self.nodes = 0
+        self.work = 0
         self._draws: dict[tuple[int, int, int, int], Outcomes] = {}
+
+    def _spend(self, work: int) -> None:
+        self.work += work
+        if self.work > self.budget:
+            raise ExactValueUnavailable(
+                f"the exact P*_φ of this state needs more than {self.budget} node values "
+                "and children under stochastic traffic"
+            )
 
     def _draw(self, wait: Wait, ego_cell: int, ego_speed: int) -> Outcomes:
         """What one waiting car's draw does: ``{(entered cars, still waiting): p}``."""
@@ -320,6 +334,7 @@ class StochasticExpectimax:
         outcomes: Outcomes = {((), ()): 1.0}
         for wt in sorted(waits):
             draw = self._draw(wt, new_cell, v)
+            self._spend(len(outcomes) * len(draw))  # before the product, not after
             merged: Outcomes = {}
             for (cs, ws), p in outcomes.items():
                 for (dc, dw), q in draw.items():
@@ -343,11 +358,7 @@ class StochasticExpectimax:
         if hit is not None:
             return hit
         self.nodes += 1
-        if self.nodes > self.budget:
-            raise ExactValueUnavailable(
-                f"the exact P*_φ of this state needs more than {self.budget} node values "
-                "under stochastic traffic"
-            )
+        self._spend(1)
         best = 1.0
         for a in SEARCH_ORDER:
             q = self.q_value(node, int(a), best)
