@@ -266,14 +266,10 @@ def remember_limits(root: Path, meta: dict[str, Any], options: Any, records: dic
         total = round(elapsed + float(time_limit), 3)
     # Records are written one way through a campaign: a folder that kept duplicates (all
     # version 1 folders did) keeps them, one that counted them goes on counting.
+    # (``fuzz --help`` says so; no note: the user asked for nothing else).
     record_duplicates = recorded.get("record_duplicates", True)
-    if isinstance(record_duplicates, bool) and record_duplicates != getattr(
-            options, "record_duplicates", record_duplicates):
+    if isinstance(record_duplicates, bool):
         options.record_duplicates = record_duplicates
-        notes.append(("duplicate MMSeedBugExt records are written, as the campaign did"
-                      if record_duplicates else "duplicate MMSeedBugExt records are counted, "
-                      "not written, as the campaign did") + " (--record-duplicates is the "
-                     "campaign's, not the session's)")
     updated = dict(recorded, pool_size=options.pool_size, time_limit=total)
     if updated != recorded:
         write_json_atomic(root / CAMPAIGN_FILE, {**meta, "options": updated})
