@@ -85,8 +85,12 @@ def _bound(x: float, up: bool) -> str:
 
 
 def _class_name(name: str) -> str:
-    parts = [p for p in name.split("_") if p]
-    return "".join(p[:1].upper() + p[1:] for p in parts) + "Adapter" if parts else "Adapter"
+    """``frozen_lake`` -> ``FrozenLakeAdapter``; a name whose words start with a digit
+    (``_0``) gets a ``Domain`` prefix, so the result is always a Python identifier."""
+    camel = "".join(p[:1].upper() + p[1:] for p in name.split("_") if p)
+    if not camel[:1].isalpha():
+        camel = "Domain" + camel
+    return camel + "Adapter"
 
 
 def _replays(env: Any, action_space: Any) -> bool:

@@ -118,6 +118,12 @@ def test_any_identifier_gives_a_spec_that_compiles(tmp_path: Path, name: str) ->
     assert not result.bag.items, [d.message for d in result.bag.items]
 
 
+@given(name=st.from_regex(init_commands.NAME_RE, fullmatch=True))
+def test_the_adapter_class_name_is_an_identifier(name: str) -> None:
+    """Found by the generator above: ``_0`` gave the class name ``0Adapter``."""
+    assert init_commands._class_name(name).isidentifier()
+
+
 def test_existing_files_are_kept_unless_forced(tmp_path: Path) -> None:
     code, output, out = _init(tmp_path, "d", "FrozenLake-v1")
     assert code == 0, output
