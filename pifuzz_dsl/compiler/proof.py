@@ -46,12 +46,22 @@ def scale_step(mode: str, base: Interval, fac: Interval, dom: Interval) -> float
 
 
 def clamp_change(shift: Interval, lo_i: Interval, hi_i: Interval, dom: Interval) -> Change:
-    """``x = clamp(x + e, lo, hi)`` is the shift by ``e`` when the clamp bound on the side
-    it moves toward lies outside the domain; otherwise clamping can move x back."""
-    if shift.lo >= 0 and hi_i.lo >= dom.hi:
+    """``x = clamp(x + e, lo, hi)``, i.e. ``min(max(x + e, lo), hi)``, for x in ``dom``.
+
+    For ``e >= 0`` the result never falls below x when the upper bound cannot bind below
+    the domain (``hi >= dom.hi``); the lower bound can then only *raise* x, so the change
+    lies in ``[0, max(e, lo - dom.lo)]``. Symmetrically for ``e <= 0``. A zero shift is
+    neutral only when neither bound can bind: ``x = clamp(x + 0, 0, p)`` lowers x
+    whenever ``p < x``, and so is no shift at all. Otherwise clamping can move the value
+    against the shift."""
+    up = shift.lo >= 0 and hi_i.lo >= dom.hi
+    down = shift.hi <= 0 and lo_i.hi <= dom.lo
+    if up and down:  # a zero shift whose bounds both lie outside the domain
         return Shift(shift)
-    if shift.hi <= 0 and lo_i.hi <= dom.lo:
-        return Shift(shift)
+    if up:
+        return Shift(Interval(0, max(shift.hi, lo_i.hi - dom.lo, 0)))
+    if down:
+        return Shift(Interval(min(shift.lo, hi_i.lo - dom.hi, 0), 0))
     return Opaque("the clamp bounds lie inside the variable's domain, so "
                   "clamping can move the value against the shift")
 

@@ -5,15 +5,14 @@ The pure rules are checked against concrete values: when ``clamp_change`` calls
 it never moves x further than ``clamp_step``; when ``scale_change`` accepts a ``scale
 toward`` it never moves a value away from its base (``away``: never toward); ``judge``
 maps verdicts to the codes of the broken fixtures (RLX401/402/403), which the whole
-compiler reports at the effect. One xfail (strict) records a hole these tests found: a
-clamp of a zero shift is called neutral although its bounds can move the value.
+compiler reports at the effect. These tests found a hole, since closed: a clamp of a zero
+shift was called neutral although its bounds can move the value.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -55,12 +54,10 @@ def test_a_clamp_called_a_shift_moves_the_value_that_way_only(
         lo, hi = _in(data.draw, lo_i), _in(data.draw, hi_i)
         new = min(max(x + s, lo), hi)  # the runtime's clamp
         assert abs(new - x) <= step + 1e-9 * max(1.0, abs(x), abs(s))
-        if isinstance(change, Shift):
-            assert change.amount == shift
-            if shift.lo >= 0 and hi_i.lo >= dom.hi:
-                assert new >= x
-            else:
-                assert new <= x
+        if isinstance(change, Shift):  # the change lies within the amount claimed
+            a, eps = change.amount, 1e-9 * max(1.0, abs(x), abs(s), abs(lo), abs(hi))
+            assert a.lo >= 0 or a.hi <= 0, "a shift of both signs proves nothing"
+            assert a.lo - eps <= new - x <= a.hi + eps
         else:
             assert isinstance(change, Opaque)
 
@@ -148,9 +145,6 @@ def test_the_compiler_reports_the_proof_at_the_effect() -> None:
             assert not text.lstrip().startswith(("relax ", "unrelax ")), (name, text)
 
 
-@pytest.mark.xfail(strict=True, reason="known hole (found by the split's unit tests): a "
-                   "clamp of a zero shift is called neutral, but its bound can still move "
-                   "the value (`x = clamp(x + 0.0, 0.0, p)` lowers x when p < x)")
 def test_a_zero_shift_clamp_that_can_move_the_value_is_not_neutral() -> None:
     dom, zero = Interval(0.0, 10.0), Interval(0.0, 0.0)
     change = clamp_change(zero, Interval(0.0, 0.0), Interval(0.0, 10.0), dom)
