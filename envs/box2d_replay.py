@@ -1,62 +1,53 @@
-"""What the Box2D adapters (LunarLander, BipedalWalker) share: exact restore by replay.
+"""The Box2D layer of the replay base: what LunarLander and BipedalWalker share.
 
-Box2D worlds cannot be copied: ``copy.deepcopy`` and pickle silently return an empty,
-never-reset env. Setting body positions and velocities by hand is only approximate
-(about 1e-5 on LunarLander) and diverges on BipedalWalker (contacts, joints). Replaying
-``reset(seed)`` and the action prefix is bit-identical in any process and cheap (a few
-milliseconds for 200 steps; DESIGN.md §6). So a state here is a *recipe*: the reset seed,
-the terrain (``None``: as drawn by ``reset``), the action prefix, and the points in the
-prefix where the engine re-seeded the environment; ``set_state`` replays it.
+Box2D worlds cannot be copied (``copy.deepcopy`` and pickle silently return an empty,
+never-reset env) and setting body states by hand is only approximate (about 1e-5 on
+LunarLander; it diverges on BipedalWalker), so both domains restore a state by replay:
+`pifuzz_dsl.domain.replay.ReplayAdapter` owns the recipes, re-seeding, the check that an
+edit leaves the replayed prefix unchanged, parked simulators and batched rollouts. This
+module adds only what is particular to Box2D terrain:
 
-``ReplayAdapter`` holds everything about such recipes that does not depend on the domain:
-replaying, caching a state's observation and view, the live run (``set_state`` /
-``set_seed`` / ``step`` / ``get_state``), checking a terrain edit by comparing body traces
-with the original prefix, batched rollouts with worker adapters, JSON round-trips and
-closing. A domain adapter names its replay env and recipe classes and supplies the rest:
-how a recipe configures the env's terrain, actions and outcomes, the schema view and the
-checks a terrain edit must pass.
+* the trace compared step by step is the agent's bodies (``body_trace``), not the
+  observation: a lowered surface the lander never touched changes the observed height
+  but not the flight;
+* the probe step past the prefix is needed only where the agent could reach a changed
+  terrain piece within one world step (`may_touch_changed_terrain`, an AABB reach test
+  from Box2D's per-step motion bounds); elsewhere the checked simulator is parked;
+* the body state is a result (the schema marks it read-only), and so is the start:
+  ``reset`` runs one world step of its own, so step 0 is compared for every candidate;
+* the layout is the terrain (plus a domain's own fields, such as the helipad height),
+  rebuilt inside every ``reset``; a state's JSON keeps its original form (``reset_seed``,
+  ``terrain``, the domain's fields, ``actions``, ``reseeds``), so old campaigns load.
+
+A domain supplies its replay env (``env_class``: a gymnasium env with ``body_trace()``
+and ``agent_bodies()`` that applies ``configure``'s overrides inside ``reset``), its view
+(``snapshot``), outcomes and the JSON model of its recipe.
 """
 
 from __future__ import annotations
 
-import copy
 import math
-from abc import abstractmethod
 from collections import Counter
-from dataclasses import replace
+from collections.abc import Hashable, Iterable
 from typing import Any, ClassVar
 
 import Box2D
 import numpy as np
-from gymnasium.utils import seeding
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from pifuzz_dsl.engine.adapter import (
-    ActFn,
-    CandidateRejected,
-    EnvAdapter,
-    Outcome,
-    Run,
-    StepResult,
-    View,
-)
-from pifuzz_dsl.engine.rollout import to_jsonable_action
+from pifuzz_dsl.domain.replay import Recipe, ReplayAdapter
+from pifuzz_dsl.domain.wrapper import NarrowEnvAdapter
 
-BATCH_WORKERS = 64
-"""Simulators stepped side by side in ``rollout_batch`` (larger batches go in chunks)."""
-TRACE_CACHE = 8
-"""States whose prefix trace ``from_view`` keeps for comparisons."""
-PARKED_LIMIT = 2 * BATCH_WORKERS
-"""Checked candidates whose simulator is kept where the check left it, ready to roll out:
-an oracle rolls a candidate out right after checking it, and without this every
-candidate's prefix would be replayed twice (1.16× on LunarLander's MMSeedBugBasic,
-``bench/bench_replay_once.py``)."""
 CONTACT_SKIN = 0.25
 """World units beyond Box2D's per-step motion bounds within which a changed terrain piece
 counts as near: both fat AABB margins (2 × 0.1), the polygon skin (0.01) and slack."""
+RECIPE_FIELDS = ("reset_seed", "actions", "reseeds")
+"""The JSON fields of every recipe; a model's other fields are the layout."""
+
+Box = tuple[float, float, float, float]
 
 
-def _boxes(body: Any) -> list[tuple[float, float, float, float]]:
+def _boxes(body: Any) -> list[Box]:
     boxes = []
     for fixture in body.fixtures:
         for child in range(fixture.shape.childCount):
@@ -67,7 +58,7 @@ def _boxes(body: Any) -> list[tuple[float, float, float, float]]:
     return boxes
 
 
-def _static_boxes(env: Any) -> Counter[tuple[float, float, float, float]]:
+def static_boxes(env: Any) -> Counter[Box]:
     """The terrain's pieces as bounding boxes (a multiset): what a terrain edit changes."""
     return Counter(
         box for body in env.world.bodies if body.type == Box2D.b2_staticBody
@@ -75,13 +66,13 @@ def _static_boxes(env: Any) -> Counter[tuple[float, float, float, float]]:
     )
 
 
-def _may_touch_changed_terrain(env: Any, reference: Counter[Any]) -> bool:
+def may_touch_changed_terrain(env: Any, reference: Counter[Box]) -> bool:
     """Could the agent's bodies reach a terrain piece that differs from ``reference``
     within one world step? Box2D moves a body at most ``b2_maxTranslation`` and turns it
     at most ``b2_maxRotation`` per step, so a fixture's box grown by that motion (plus
     the contact margins) bounds everything it can touch. ``False`` proves the probe step
     past the prefix would match the original's; ``True`` only means it has to be run."""
-    changed = list((_static_boxes(env) - reference).elements())
+    changed = list((static_boxes(env) - reference).elements())
     if not changed:
         return False
     for body in env.agent_bodies():
@@ -96,386 +87,126 @@ def _may_touch_changed_terrain(env: Any, reference: Counter[Any]) -> bool:
     return False
 
 
-class _Diverged(Exception):
-    def __init__(self, step: int) -> None:
-        super().__init__(step)
-        self.step = step
+def bodies_trace(game_over: bool, bodies: Iterable[Any], contacts: Iterable[bool],
+                 awake: bool = False) -> tuple[Any, ...]:
+    """Everything physical about ``bodies`` (position, angle, velocities, and whether each
+    is awake when ``awake``), with the episode's ``game_over`` flag and the legs' ground
+    contacts: equal traces mean the same trajectory, bit for bit."""
+    items: list[Any] = [game_over]
+    for body in bodies:
+        items += [tuple(body.position), body.angle, tuple(body.linearVelocity),
+                  body.angularVelocity]
+        if awake:
+            items.append(body.awake)
+    items += list(contacts)
+    return tuple(items)
 
 
-def _record(env: Any, step: int, trace: list[Any] | None, reference: list[Any] | None) -> None:
-    """Append the bodies' state to ``trace`` and/or compare it with ``reference``."""
-    if trace is None and reference is None:
-        return
-    bodies = env.body_trace()
-    if trace is not None:
-        trace.append(bodies)
-    if reference is not None and (step >= len(reference) or bodies != reference[step]):
-        raise _Diverged(step)
+class TerrainRecipeJSON(BaseModel):
+    """The campaign-store form of a Box2D recipe (validated at the boundary): the form
+    the adapters wrote before the replay base, kept so that old campaigns load. A domain
+    subclasses it to add its own layout fields."""
+
+    model_config = ConfigDict(extra="forbid")
+    reset_seed: int = Field(ge=0)
+    terrain: list[float] | None = None
+    actions: list[Any] = Field(default_factory=list)
+    reseeds: list[tuple[int, int]] = Field(default_factory=list)
 
 
-class ReplayAdapter(EnvAdapter):
-    """``EnvAdapter`` for a gymnasium Box2D env restored by replaying a recipe.
-
-    A recipe (``state_class``) is a frozen dataclass with ``reset_seed``, ``terrain``,
-    ``actions``, ``reseeds`` and the uncompared caches ``_obs`` and ``_view``. The replay
-    env (``env_class``) is a gymnasium env with a ``body_trace()`` of everything physical
-    about the agent's bodies, for exact trajectory checks, and ``agent_bodies()``, the
-    Box2D bodies that trace covers."""
+class Box2DReplay(ReplayAdapter):
+    """`ReplayAdapter` of a Box2D env whose terrain is the layout (see the module doc)."""
 
     env_class: ClassVar[type]
-    """The replay env; built with no arguments, or ``render_mode="rgb_array"``."""
-    state_class: ClassVar[type]
-    """The recipe dataclass."""
-    json_model: ClassVar[type[BaseModel]]
-    """The campaign-store form of a recipe (validated at the boundary)."""
-    env_name: ClassVar[str]
-    """The domain's name in messages (``"LunarLander"``)."""
+    """The replay env; built with ``render_mode`` (``None`` or ``"rgb_array"``)."""
+    json_model: ClassVar[type[TerrainRecipeJSON]] = TerrainRecipeJSON
     body: ClassVar[str]
     """The view key of the agent's read-only body state, also its name in messages."""
     terrain_points: ClassVar[int]
-    """How many points the terrain has, in a view and in a recipe."""
-    probe_action: ClassVar[Any]
-    """The action of the probe step past a prefix (no-op / zero torque)."""
-    batch_policy_calls: ClassVar[bool] = True
-    """Whether ``rollout_batch`` asks the policy for all live runs in one call. A torch
-    network's output for one observation can differ by ~1e-7 with the batch's size; a
-    domain whose dynamics amplify that (continuous actions into contacts) sets this to
-    False, so that batched runs equal one-at-a-time runs and every bug replays."""
+    """How many heights a recipe's terrain has."""
+    start_is_editable = False
 
-    keep_checked_simulators: bool = True
-    """Roll a checked candidate out from the simulator its check left (see
-    ``PARKED_LIMIT``); ``bench/bench_replay_once.py`` turns it off to time the difference."""
+    def make_env(self, layout: dict[str, Any] | None, render_mode: str | None) -> Any:
+        return self.env_class(render_mode=render_mode)
 
-    def __init__(self) -> None:
-        self._env = self.env_class()
-        self._scratch_env: Any = None
-        self._traces: dict[Any, tuple[list[Any], Counter[Any]]] = {}
-        self._parked: dict[Any, tuple[Any, np.ndarray]] = {}
-        """Checked candidate → (its simulator at the end of its prefix, observation)."""
-        self._spare_envs: list[Any] = []
-        self._workers: list[ReplayAdapter] = []
-        self._render_env: Any = None
-        self.observation_space = self._env.observation_space
-        self.action_space = self._env.action_space
-        self._base: Any = None
-        self._actions: list[Any] = []
-        self._reseeds: list[tuple[int, int]] = []
-        self._obs: np.ndarray | None = None
+    def trace(self, env: Any, *_: Any) -> Hashable:
+        return env.body_trace()
 
-    @property
-    def _scratch(self) -> Any:
-        """A second simulator for replays that must not disturb the live run."""
-        if self._scratch_env is None:
-            self._scratch_env = self.env_class()
-        return self._scratch_env
+    def reference_info(self, env: Any) -> Counter[Box]:
+        return static_boxes(env)
 
-    # -- what each domain supplies ----------------------------------------------------
-    @staticmethod
-    @abstractmethod
-    def _configure(env: Any, state: Any) -> None:
-        """Set ``env``'s terrain overrides from ``state`` before its reset."""
+    def probe_needed(self, env: Any, reference: Counter[Box]) -> bool:
+        return may_touch_changed_terrain(env, reference)
 
-    @staticmethod
-    def _replay_action(action: Any) -> Any:
-        """A recipe's action as the simulator receives it on replay."""
-        return action
+    def diverged_reason(self, step: int, prefix: int) -> str:
+        return (f"the {self.body} touched the changed terrain at world step {step} of the "
+                f"{prefix}-step prefix (or would on the next step)")
 
-    @staticmethod
-    @abstractmethod
-    def _sim_action(action: Any) -> Any:
-        """A policy's action as the simulator receives it in ``step``."""
+    def _reference_trace(self, state: Recipe) -> tuple[list[Hashable], Any]:
+        """The body trace of ``state``'s prefix plus the probe step, and its terrain's
+        pieces (the base's memoised reference, under the name tests know it by)."""
+        return self._reference(state)
 
-    @staticmethod
-    def _stored_action(action: Any) -> Any:
-        """A simulator action as the recipe stores it."""
-        return action
+    def state_vector(self, state: Recipe) -> np.ndarray:
+        """The observation (normalised units): the diversity every campaign used."""
+        obs = self._cached(state)._obs
+        return np.asarray(obs, dtype=np.float64).copy()
 
-    @staticmethod
-    @abstractmethod
-    def _outcome(env: Any, obs: np.ndarray) -> Outcome | None:
-        """The outcome after a step, ``None`` while the episode goes on."""
-
-    @staticmethod
-    @abstractmethod
-    def _snapshot(env: Any) -> View:
-        """The schema view of the state ``env`` is in."""
-
-    @abstractmethod
-    def _terrain_candidate(self, state: Any, view: View, base: View) -> Any:
-        """The recipe of ``state`` with ``view``'s terrain (``None``: the terrain is
-        unchanged), after the domain's checks of the edit; the body state is already
-        checked unchanged and the terrain has ``terrain_points`` points."""
-
-    @staticmethod
-    @abstractmethod
-    def _json_fields(state: Any) -> dict[str, Any]:
-        """The ``json_model`` fields of ``state`` besides seed, terrain and reseeds."""
-
-    @abstractmethod
-    def _state_fields(self, parsed: Any) -> dict[str, Any]:
-        """The recipe fields of a validated ``json_model`` besides seed, terrain and
-        reseeds; raises ``ValueError`` for what the model does not check."""
-
-    # -- replay ---------------------------------------------------------------------
-    @classmethod
-    def _replay(
-        cls,
-        env: Any,
-        state: Any,
-        trace: list[Any] | None = None,
-        reference: list[Any] | None = None,
-    ) -> np.ndarray:
-        """Rebuild ``state`` in ``env``; returns the observation. ``trace`` collects the
-        body state after every world step when given; ``reference`` raises ``_Diverged``
-        at the first world step whose bodies differ from it."""
-        cls._configure(env, state)
-        obs, _ = env.reset(seed=state.reset_seed)
-        _record(env, 0, trace, reference)
-        reseeds = dict(state.reseeds)
-        for i, action in enumerate(state.actions):
-            if i in reseeds:
-                env.np_random = seeding.np_random(reseeds[i])[0]
-            obs, _, _, _, _ = env.step(cls._replay_action(action))
-            _record(env, i + 1, trace, reference)
-        return obs
-
-    def _cached(self, state: Any) -> Any:
-        """``state`` with its observation and view filled in (replayed in the scratch env)."""
-        if state._obs is not None and state._view is not None:
-            return state
-        obs = self._replay(self._scratch, state)
-        view = self._snapshot(self._scratch)
-        object.__setattr__(state, "_obs", obs)
-        object.__setattr__(state, "_view", view)
-        return state
-
-    # -- the paper's simulator interface ----------------------------------------------
-    def random_init(self, rng: np.random.Generator) -> Any:
-        return self.state_class(reset_seed=int(rng.integers(0, 2**31 - 1)))
-
-    def set_state(self, state: Any) -> None:
-        parked = self._parked.pop(state, None)
-        if parked is None:
-            self._obs = self._replay(self._env, state)
-        else:
-            self._spare_envs.append(self._env)
-            self._env, obs = parked
-            self._obs = np.array(obs)
-        self._base = state
-        self._actions = []
-        self._reseeds = []
-
-    def set_seed(self, seed: int) -> None:
-        base = self._require_state()
-        self._env.np_random = seeding.np_random(int(seed))[0]
-        index = len(base.actions) + len(self._actions)
-        self._reseeds = [(i, r) for i, r in self._reseeds if i != index]
-        self._reseeds.append((index, int(seed)))
-
-    def step(self, action: Any) -> StepResult:
-        self._require_state()
-        a = self._sim_action(action)
-        obs, reward, _, _, _ = self._env.step(a)
-        self._actions.append(self._stored_action(a))
-        self._obs = obs
-        return StepResult(obs, float(reward), self._outcome(self._env, obs))
-
-    def get_state(self) -> Any:
-        base = self._require_state()
-        actions = base.actions + tuple(self._actions)
-        own = {i for i, _ in self._reseeds}
-        reseeds = [(i, r) for i, r in base.reseeds if i not in own] + self._reseeds
-        reseeds = [(i, r) for i, r in reseeds if i < len(actions)]
-        state = replace(base, actions=actions, reseeds=tuple(sorted(reseeds)))
-        object.__setattr__(state, "_obs", np.array(self._obs))
-        object.__setattr__(state, "_view", self._snapshot(self._env))
-        return state
-
-    def observe(self) -> np.ndarray:
-        self._require_state()
-        return np.array(self._obs)
-
-    def _require_state(self) -> Any:
-        if self._base is None:
-            raise RuntimeError(f"{self.env_name}Adapter: call set_state before stepping")
-        return self._base
-
-    # -- what the engine needs around it ---------------------------------------------
-    def state_vector(self, state: Any) -> np.ndarray:
-        return np.asarray(self._cached(state)._obs, dtype=np.float64).copy()
-
-    def to_view(self, state: Any) -> View:
-        return copy.deepcopy(self._cached(state)._view)
-
-    def from_view(self, state: Any, view: View) -> Any:
-        base = self.to_view(state)
-        body = self.body
-        if view[body] != base[body]:
-            old = base[body]
-            changed = sorted(k for k in old if view[body].get(k) != old[k])
-            fields = f", {body}.".join(changed)
-            raise CandidateRejected(
-                f"{body}.{fields} is read-only: the {body}'s state is the result of replaying "
-                "the episode"
-            )
-        terrain = view["terrain"]
-        if len(terrain) != self.terrain_points:
-            raise ValueError(f"terrain must have {self.terrain_points} points, got {len(terrain)}")
-        candidate = self._terrain_candidate(state, view, base)
-        if candidate is None:
-            return state
-        self._check_and_cache(state, candidate)
-        return candidate
-
-    def _reference_trace(self, state: Any) -> tuple[list[Any], Counter[Any]]:
-        """The body trace of ``state``'s prefix plus one probe step, and its terrain's
-        pieces at the end of the prefix; memoised for the few most recent states (an
-        oracle checks hundreds of candidates of one state)."""
-        reference = self._traces.pop(state, None)
-        if reference is None:
-            trace: list[Any] = []
-            obs = self._replay(self._scratch, state, trace=trace)
-            if state._obs is None or state._view is None:
-                object.__setattr__(state, "_obs", obs)
-                object.__setattr__(state, "_view", self._snapshot(self._scratch))
-            terrain = _static_boxes(self._scratch)
-            self._scratch.step(self.probe_action)
-            trace.append(self._scratch.body_trace())
-            reference = (trace, terrain)
-        self._traces[state] = reference
-        while len(self._traces) > TRACE_CACHE:
-            self._traces.pop(next(iter(self._traces)))
-        return reference
-
-    def _check_and_cache(self, state: Any, candidate: Any) -> None:
-        """Replay ``candidate`` once, stopping at the first world step whose bodies differ
-        from ``state``'s, and fill its caches. Past the prefix a surface raised into the
-        agent's path would only act on the next step: where the agent could reach a
-        changed terrain piece within that step, one probe step is compared too; where it
-        cannot, the simulator is parked as it is, and the candidate's rollout starts
-        from it instead of replaying the prefix again."""
-        trace, terrain = self._reference_trace(state)
-        env = self._spare_envs.pop() if self._spare_envs else self.env_class()
-        parked = False
-        try:
-            obs = self._replay(env, candidate, reference=trace)
-            view = self._snapshot(env)
-            if (
-                self.keep_checked_simulators
-                and candidate.actions
-                and not _may_touch_changed_terrain(env, terrain)
-            ):
-                self._park(candidate, env, obs)
-                parked = True
-            else:
-                env.step(self.probe_action)
-                _record(env, len(trace) - 1, None, trace)
-        except _Diverged as err:
-            raise CandidateRejected(
-                f"the {self.body} touched the changed terrain at world step {err.step} of the "
-                f"{len(state.actions)}-step prefix (or would on the next step)"
-            ) from None
-        finally:
-            if not parked:
-                self._spare_envs.append(env)
-        object.__setattr__(candidate, "_obs", obs)
-        object.__setattr__(candidate, "_view", view)
-
-    def _park(self, candidate: Any, env: Any, obs: np.ndarray) -> None:
-        old = self._parked.pop(candidate, None)
-        if old is not None:
-            self._spare_envs.append(old[0])
-        self._parked[candidate] = (env, obs)
-        while len(self._parked) > PARKED_LIMIT:
-            self._spare_envs.append(self._parked.pop(next(iter(self._parked)))[0])
-        del self._spare_envs[PARKED_LIMIT:]
-
-    def rollout_batch(self, states: list[Any], seeds: list[int], act: ActFn) -> list[Run]:
-        """Runs of many (state, seed) pairs with one ``act`` call per step for all live
-        runs. Each run steps its own worker adapter through the same ``set_state`` /
-        ``set_seed`` / ``step`` code as the one-at-a-time path, so the runs are the same
-        (given a policy whose output for an observation does not depend on the batch)."""
-        if len(states) != len(seeds):
-            raise ValueError(f"{len(states)} states but {len(seeds)} seeds")
-        runs: list[Run] = []
-        for start in range(0, len(states), BATCH_WORKERS):
-            chunk = list(zip(states[start : start + BATCH_WORKERS], seeds[start:], strict=False))
-            runs += self._rollout_chunk(chunk, act)
-        return runs
-
-    def _rollout_chunk(self, pairs: list[tuple[Any, int]], act: ActFn) -> list[Run]:
-        while len(self._workers) < len(pairs):
-            self._workers.append(type(self)())
-        workers = self._workers[: len(pairs)]
-        runs = [Run(outcome=Outcome.TRUNCATED, steps=0) for _ in pairs]
-        discount = [1.0] * len(pairs)
-        for worker, (state, seed) in zip(workers, pairs, strict=True):
-            parked = self._parked.pop(state, None)
-            if parked is not None:
-                worker._parked[state] = parked  # its set_state starts from it
-            worker.set_state(state)
-            worker.set_seed(seed)
-            self._spare_envs += worker._spare_envs
-            worker._spare_envs.clear()
-        live = list(range(len(pairs)))
-        for step in range(self.max_steps):
-            if not live:
-                break
-            if self.batch_policy_calls:
-                actions = act(np.stack([workers[i].observe() for i in live]))
-            else:
-                actions = [act(workers[i].observe()[None])[0] for i in live]
-            still = []
-            for i, action in zip(live, actions, strict=True):
-                result = workers[i].step(action)
-                run = runs[i]
-                run.actions.append(to_jsonable_action(action))
-                run.steps = step + 1
-                run.discounted_return += discount[i] * result.reward
-                discount[i] *= self.gamma
-                if result.outcome is not None:
-                    run.outcome = result.outcome
-                else:
-                    still.append(i)
-            live = still
-        return runs
-
-    def state_to_json(self, state: Any) -> dict[str, Any]:
+    # -- the campaign store: the recipe's original JSON form ---------------------------
+    def state_to_json(self, state: Recipe) -> dict[str, Any]:
+        layout = self.recipe_layout(state) or {}
         return self.json_model(
             reset_seed=state.reset_seed,
-            terrain=None if state.terrain is None else list(state.terrain),
+            actions=[list(a) if isinstance(a, tuple) else a for a in state.actions],
             reseeds=[tuple(p) for p in state.reseeds],
-            **self._json_fields(state),
+            **{k: layout.get(k) for k in self._layout_fields()},
         ).model_dump()
 
-    def state_from_json(self, data: Any) -> Any:
+    def state_from_json(self, data: Any) -> Recipe:
         try:
-            parsed: Any = self.json_model.model_validate(data)
+            parsed = self.json_model.model_validate(data)
         except ValidationError as err:
-            raise ValueError(f"not a {self.env_name} state: {err}") from None
+            raise ValueError(f"not a {self._name()} state: {err}") from None
         if parsed.terrain is not None and len(parsed.terrain) != self.terrain_points:
             raise ValueError(
-                f"not a {self.env_name} state: terrain needs {self.terrain_points} heights"
+                f"not a {self._name()} state: terrain needs {self.terrain_points} heights"
             )
-        return self.state_class(
+        layout = {k: getattr(parsed, k) for k in self._layout_fields()}
+        state = self.state_class(
             reset_seed=parsed.reset_seed,
-            terrain=None if parsed.terrain is None else tuple(parsed.terrain),
+            actions=tuple(self._action_from_json(a, i) for i, a in enumerate(parsed.actions)),
             reseeds=tuple((int(i), int(r)) for i, r in parsed.reseeds),
-            **self._state_fields(parsed),
         )
+        edited = any(v is not None for v in layout.values())
+        try:
+            return self.with_layout(state, layout if edited else None)
+        except ValueError as err:  # a NaN or an infinity in the terrain
+            raise ValueError(f"not a {self._name()} state: {err}") from None
 
-    def render(self, state: Any) -> np.ndarray:
-        if self._render_env is None:
-            self._render_env = self.env_class(render_mode="rgb_array")
-        self._replay(self._render_env, state)
-        return np.asarray(self._render_env.render(), dtype=np.uint8)
+    @classmethod
+    def _layout_fields(cls) -> tuple[str, ...]:
+        return tuple(k for k in cls.json_model.model_fields if k not in RECIPE_FIELDS)
 
-    def close(self) -> None:
-        parked = [env for env, _ in self._parked.values()]
-        for env in (self._env, self._scratch_env, self._render_env, *parked, *self._spare_envs):
-            if env is not None:
-                env.close()
-        self._parked.clear()
-        self._spare_envs.clear()
-        for worker in self._workers:
-            worker.close()
+
+class KeepCheckedSwitch(NarrowEnvAdapter):
+    """An `EnvAdapter` wrapper whose ``keep_checked_simulators`` is its replay adapter's,
+    so that a benchmark that turns parking off on the engine's adapter really does."""
+
+    @property
+    def keep_checked_simulators(self) -> bool:
+        return bool(self.inner.keep_checked_simulators)  # type: ignore[attr-defined]
+
+    @keep_checked_simulators.setter
+    def keep_checked_simulators(self, value: bool) -> None:
+        self.inner.keep_checked_simulators = value  # type: ignore[attr-defined]
+
+
+__all__ = [
+    "CONTACT_SKIN",
+    "Box2DReplay",
+    "KeepCheckedSwitch",
+    "TerrainRecipeJSON",
+    "bodies_trace",
+    "may_touch_changed_terrain",
+    "static_boxes",
+]

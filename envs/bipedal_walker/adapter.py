@@ -1,10 +1,11 @@
 """BipedalWalker-v3 adapter: exact restore by replay, terrain profile as a scenario parameter.
 
-Box2D worlds cannot be copied and setting the walker's bodies by hand diverges (contacts,
-joints), so a state is a *recipe*: the reset seed, the terrain heights (``None``: as
-drawn by ``reset``), the action prefix, and the points where the engine re-seeded the
-environment. ``set_state`` replays it, bit-identically in any process
-(``envs.box2d_replay`` holds the replay machinery this module shares with LunarLander).
+A state is a replay recipe (``envs.box2d_replay`` on ``pifuzz_dsl.domain.replay``): the
+reset seed, the terrain heights (``None``: as drawn by ``reset``), the action prefix and
+the points where the engine re-seeded the environment. The schema
+(``envs/bipedal_walker/schema.py``) marks the walker and the terrain's x read-only and
+bounds the heights, so any edit that reaches ``apply_diff`` is a valid profile; whether
+the walker touched the change is the replay base's trace check.
 
 Every reset starts a fresh Box2D world, so a replay does not depend on what the
 simulator ran before (gymnasium reuses one world across resets). The terrain edges are
@@ -21,53 +22,26 @@ Only the normal ("grass") terrain is supported; hardcore obstacles are not model
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from typing import Any
 
 import Box2D
 import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import BipedalWalker
-from pydantic import BaseModel, ConfigDict, Field
 
-from envs.bipedal_walker.schema import FINISH_X, SCHEMA, TERRAIN_LENGTH, TERRAIN_X, H
-from envs.box2d_replay import BATCH_WORKERS as BATCH_WORKERS
-from envs.box2d_replay import TRACE_CACHE as TRACE_CACHE
-from envs.box2d_replay import ReplayAdapter
-from pifuzz_dsl.engine.adapter import CandidateRejected, Outcome, View
+from envs.bipedal_walker.schema import FINISH_X, SCHEMA, TERRAIN_LENGTH
+from envs.box2d_replay import Box2DReplay, KeepCheckedSwitch, bodies_trace
+from pifuzz_dsl.domain import Recipe, ViewDiff
+from pifuzz_dsl.domain.wrapper import wrapper_class
+from pifuzz_dsl.engine.adapter import Outcome, View
 
-PROBE_ACTION = np.zeros(4, dtype=np.float32)
-"""The action of the probe step past a prefix (no-op / zero torque)."""
 MAX_STEPS = 1600
 """BipedalWalker-v3's time limit, used as the horizon of a run from any state."""
 
-Action = tuple[float, float, float, float]
 
-
-@dataclass(frozen=True)
-class WalkerState:
-    """A replay recipe. Equality and hashing use the recipe only, not the caches."""
-
-    reset_seed: int
-    terrain: tuple[float, ...] | None = None
-    """The 200 terrain heights ``terrain_y``; ``None`` keeps the drawn ones."""
-    actions: tuple[Action, ...] = ()
-    """Each action as four float32 values (stored as Python floats, exact)."""
-    reseeds: tuple[tuple[int, int], ...] = ()
-    _obs: np.ndarray | None = field(default=None, compare=False, repr=False)
-    _view: View | None = field(default=None, compare=False, repr=False)
-
-
-class _StateJSON(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    reset_seed: int = Field(ge=0)
-    terrain: list[float] | None = None
-    actions: list[tuple[float, float, float, float]] = Field(default_factory=list)
-    reseeds: list[tuple[int, int]] = Field(default_factory=list)
-
-
-def _canonical(action: Any) -> np.ndarray:
-    """Actions always reach the simulator as float32, so replay sees the same arithmetic."""
-    return np.asarray(action, dtype=np.float32).reshape(4)
+class WalkerState(Recipe):
+    """A BipedalWalker recipe; its layout is ``{"terrain": the 200 heights}`` (``None``:
+    the drawn ones), its actions four float32 values each (stored as Python floats)."""
 
 
 class ReplayWalker(BipedalWalker):
@@ -76,7 +50,7 @@ class ReplayWalker(BipedalWalker):
 
     def __init__(self, render_mode: str | None = None) -> None:
         super().__init__(render_mode=render_mode, hardcore=False)
-        self.terrain_override: tuple[float, ...] | None = None
+        self.terrain_override: Sequence[float] | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         self._destroy()
@@ -114,51 +88,33 @@ class ReplayWalker(BipedalWalker):
 
     def body_trace(self) -> tuple[Any, ...]:
         """Everything physical about hull and legs, for exact trajectory checks."""
-        items: list[Any] = [self.game_over]
-        for body in (self.hull, *self.legs):
-            items += [
-                tuple(body.position),
-                body.angle,
-                tuple(body.linearVelocity),
-                body.angularVelocity,
-            ]
-        items += [self.legs[1].ground_contact, self.legs[3].ground_contact]
-        return tuple(items)
+        return bodies_trace(self.game_over, self.agent_bodies(),
+                            (self.legs[1].ground_contact, self.legs[3].ground_contact))
 
 
-class BipedalWalkerAdapter(ReplayAdapter):
-    """``EnvAdapter`` for BipedalWalker-v3 (normal terrain, continuous 4-d actions).
-    Success: the hull passes ``FINISH_X``; failure: hull contact or ``x < 0``;
-    truncation: ``max_steps`` steps from the state."""
+class BipedalWalkerSimulator(Box2DReplay):
+    """BipedalWalker-v3 (normal terrain, continuous 4-d actions). Success: the hull passes
+    ``FINISH_X``; failure: hull contact or ``x < 0``; truncation: ``max_steps`` steps
+    from the state. The engine uses it as ``BipedalWalkerAdapter``."""
 
     schema = SCHEMA
     max_steps = MAX_STEPS
     gamma = 0.99
     env_class = ReplayWalker
     state_class = WalkerState
-    json_model = _StateJSON
-    env_name = "BipedalWalker"
+    name = "BipedalWalker"
     body = "walker"
+    terrain_points = TERRAIN_LENGTH
+    probe_action = np.zeros(4, dtype=np.float32)
     # Measured: actions differing by 7e-7 between batch sizes 1 and 16 turned a won run into
     # a fall at step 421, so the policy is asked one observation at a time.
     batch_policy_calls = False
-    terrain_points = TERRAIN_LENGTH
-    probe_action = PROBE_ACTION
 
-    # -- the domain ---------------------------------------------------------------------
-    @staticmethod
-    def _configure(env: ReplayWalker, state: WalkerState) -> None:
-        env.terrain_override = state.terrain
+    def configure(self, env: ReplayWalker, layout: dict[str, Any] | None) -> None:
+        env.terrain_override = None if layout is None else layout["terrain"]
 
-    _replay_action = staticmethod(_canonical)
-    _sim_action = staticmethod(_canonical)
-
-    @staticmethod
-    def _stored_action(action: np.ndarray) -> Action:
-        return tuple(float(v) for v in action)  # type: ignore[return-value]
-
-    @staticmethod
-    def _outcome(env: ReplayWalker, obs: np.ndarray) -> Outcome | None:
+    def outcome(self, env: ReplayWalker, obs: np.ndarray, reward: float, terminated: bool,
+                truncated: bool) -> Outcome | None:
         """φ first: hull contact or walking off the left edge is a failure."""
         x = float(env.hull.position.x)
         if env.game_over or x < 0:
@@ -167,8 +123,7 @@ class BipedalWalkerAdapter(ReplayAdapter):
             return Outcome.SUCCESS
         return None
 
-    @staticmethod
-    def _snapshot(env: ReplayWalker) -> View:
+    def snapshot(self, env: ReplayWalker) -> View:
         hull = env.hull
         return {
             "walker": {
@@ -185,26 +140,17 @@ class BipedalWalkerAdapter(ReplayAdapter):
             ],
         }
 
-    def _terrain_candidate(self, state: WalkerState, view: View, base: View) -> WalkerState | None:
-        """Any terrain height may change within the schema's bounds; the x grid is fixed."""
-        terrain = view["terrain"]
-        if any(t["x"] != x for t, x in zip(terrain, TERRAIN_X, strict=True)):
-            raise CandidateRejected("terrain[i].x is read-only (the profile's x grid is fixed)")
-        heights = tuple(float(t["y"]) for t in terrain)
-        if heights == tuple(b["y"] for b in base["terrain"]):
-            return None
-        if not all(0.0 <= y <= H for y in heights):
-            raise CandidateRejected(f"a terrain height left the schema's bounds 0..{H:.3f}")
-        return WalkerState(
-            reset_seed=state.reset_seed,
-            terrain=heights,
-            actions=state.actions,
-            reseeds=state.reseeds,
-        )
+    def layout_from_diff(self, state: Recipe, diff: ViewDiff) -> dict[str, Any]:
+        """Any terrain height may change (the schema bounds it; the x grid is read-only)."""
+        return {"terrain": [float(t["y"]) for t in diff.new["terrain"]]}
 
-    @staticmethod
-    def _json_fields(state: WalkerState) -> dict[str, Any]:
-        return {"actions": [tuple(a) for a in state.actions]}
 
-    def _state_fields(self, parsed: _StateJSON) -> dict[str, Any]:
-        return {"actions": tuple(tuple(float(v) for v in a) for a in parsed.actions)}
+class BipedalWalkerAdapter(KeepCheckedSwitch, wrapper_class(BipedalWalkerSimulator)):  # type: ignore[misc]
+    """``BipedalWalkerSimulator`` as an ``EnvAdapter``: what specs name, the engine builds
+    and the tests hold (``from_view`` validates against the schema, then ``apply_diff``)."""
+
+    batch_policy_calls = BipedalWalkerSimulator.batch_policy_calls
+    """How its batched rollouts ask the policy, readable on the class as before."""
+
+
+__all__ = ["BipedalWalkerAdapter", "BipedalWalkerSimulator", "ReplayWalker", "WalkerState"]

@@ -12,8 +12,8 @@ The terrain is the ground profile: 200 points ``terrain[i] = {x, y}`` with
 practice within about 1.5 .. 5.5). The walker starts at ``x = 4.67`` and the run succeeds
 when the hull passes ``x = FINISH_X = 88.67``.
 
-Read-only variables: ``walker`` and ``terrain[i].x`` are results of replaying the
-episode; a view in which they changed is rejected (``CandidateRejected``). A spec edits
+Read-only variables (marked ``readonly``, so the schema rejects a view that changes
+them): ``walker`` and ``terrain[i].x`` are results of replaying the episode. A spec edits
 ``terrain[i].y`` only, and must keep the edit beyond the walker's reach: a change the
 walker touched during the replayed prefix is rejected. The walker's legs reach about
 ``LEG_REACH = 2.3`` units below and ``HULL_HALF_LENGTH = 1.2`` units around the hull
@@ -63,11 +63,15 @@ SCHEMA = StateSchema(
                 "vx": FloatType(lo=-VX_MAX, hi=VX_MAX),
                 "vy": FloatType(lo=-VY_MAX, hi=VY_MAX),
                 "angular_velocity": FloatType(lo=-OMEGA_MAX, hi=OMEGA_MAX),
-            }
+            },
+            readonly=True,
         ),
         "terrain": ListType(
             element=RecordType(
-                fields={"x": FloatType(lo=0.0, hi=X_MAX), "y": FloatType(lo=0.0, hi=H)}
+                fields={
+                    "x": FloatType(lo=0.0, hi=X_MAX, readonly=True),
+                    "y": FloatType(lo=0.0, hi=H),
+                }
             ),
             length=TERRAIN_LENGTH,
         ),

@@ -1,11 +1,12 @@
 """LunarLander-v3 adapter: exact restore by replay, terrain as a scenario parameter.
 
-Box2D worlds cannot be copied (``copy.deepcopy`` silently returns an empty env) and
-setting body states by hand is only approximate, so a state here is a *recipe*: the
-reset seed, the surface heights (``None``: as drawn by ``reset``), the action prefix, and
-the points in the prefix where the engine re-seeded the environment. ``set_state``
-replays the recipe, which is bit-identical in any process (``envs.box2d_replay`` holds
-the replay machinery this module shares with BipedalWalker).
+A state is a replay recipe (``envs.box2d_replay`` on ``pifuzz_dsl.domain.replay``): the
+reset seed, the surface heights and helipad height (``None``: as drawn by ``reset``), the
+action prefix and the points where the engine re-seeded the environment. The schema
+(``envs/lunar_lander/schema.py``) marks the lander and the terrain's x read-only and
+bounds the heights, so ``apply_diff`` sees only valid edits of the surface; what it
+checks itself is what the schema cannot say: the helipad stays level, and ``helipad_y``
+follows the pad.
 
 The surface is rebuilt inside ``reset`` (just before its internal first step) on every
 replay, also for an unmodified surface. ``reset`` still makes all its random draws
@@ -21,28 +22,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from Box2D.b2 import edgeShape
 from gymnasium.envs.box2d.lunar_lander import LunarLander
 from gymnasium.spaces import Discrete
-from pydantic import BaseModel, ConfigDict, Field
 
-from envs.box2d_replay import BATCH_WORKERS as BATCH_WORKERS
-from envs.box2d_replay import TRACE_CACHE as TRACE_CACHE
-from envs.box2d_replay import ReplayAdapter
-from envs.lunar_lander.schema import (
-    CHUNK_X,
-    CHUNKS,
-    HELIPAD_CHUNKS,
-    SCHEMA,
-    SMOOTH,
-    H,
-    W,
-)
+from envs.box2d_replay import Box2DReplay, KeepCheckedSwitch, TerrainRecipeJSON, bodies_trace
+from envs.lunar_lander.schema import CHUNK_X, CHUNKS, HELIPAD_CHUNKS, SCHEMA, SMOOTH, H, W
 from envs.lunar_lander.search import LandingSearch
+from pifuzz_dsl.domain import Recipe, ViewDiff
+from pifuzz_dsl.domain.wrapper import wrapper_class
 from pifuzz_dsl.engine.adapter import (
     ActFn,
     CandidateRejected,
@@ -52,8 +43,6 @@ from pifuzz_dsl.engine.adapter import (
     View,
 )
 
-PROBE_ACTION = 0
-"""The action of the probe step past a prefix (no-op / zero torque)."""
 MAX_STEPS = 1000
 """LunarLander-v3's time limit, used as the horizon of a run from any state."""
 PAD_FACTOR = 3 * SMOOTH
@@ -61,31 +50,15 @@ PAD_FACTOR = 3 * SMOOTH
 _PAD_TOL = 1e-9
 
 
-@dataclass(frozen=True)
-class LanderState:
-    """A replay recipe. Equality and hashing use the recipe only, not the caches."""
+class LanderState(Recipe):
+    """A LunarLander recipe; its layout is ``{"terrain": 11 heights, "helipad_y": y or
+    None}`` (``None`` keeps gymnasium's ``H / 4``), ``None`` as ``reset`` draws both."""
 
-    reset_seed: int
-    terrain: tuple[float, ...] | None = None
-    """The 11 surface heights; ``None`` keeps the heights ``reset`` drew."""
+
+class _StateJSON(TerrainRecipeJSON):
+    """The campaign-store form of a ``LanderState``."""
+
     helipad_y: float | None = None
-    """``None`` keeps gymnasium's ``H / 4``."""
-    actions: tuple[int, ...] = ()
-    reseeds: tuple[tuple[int, int], ...] = ()
-    """``(i, r)``: ``np_random`` was re-seeded with ``r`` before ``actions[i]``."""
-    _obs: np.ndarray | None = field(default=None, compare=False, repr=False)
-    _view: View | None = field(default=None, compare=False, repr=False)
-
-
-class _StateJSON(BaseModel):
-    """The campaign-store form of a ``LanderState`` (validated at the boundary)."""
-
-    model_config = ConfigDict(extra="forbid")
-    reset_seed: int = Field(ge=0)
-    terrain: list[float] | None = None
-    helipad_y: float | None = None
-    actions: list[int] = Field(default_factory=list)
-    reseeds: list[tuple[int, int]] = Field(default_factory=list)
 
 
 class _QuickDiscrete(Discrete):
@@ -112,7 +85,7 @@ class ReplayLander(LunarLander):
     def __init__(self, render_mode: str | None = None) -> None:
         super().__init__(render_mode=render_mode, continuous=False)
         self.action_space = _QuickDiscrete(int(self.action_space.n))
-        self.surface_override: tuple[float, ...] | None = None
+        self.surface_override: Sequence[float] | None = None
         self.helipad_override: float | None = None
         self._rebuild_pending = False
 
@@ -126,20 +99,16 @@ class ReplayLander(LunarLander):
             self._rebuild_surface()
         return super().step(action)
 
-    def drawn_surface(self) -> list[float]:
-        """The surface heights ``reset`` built (its smoothed heights at the 11 chunks)."""
+    def surface(self) -> list[float]:
+        """The surface heights at the 11 chunks (the smoothed heights ``reset`` drew, or
+        the rebuilt ones)."""
         heights = [poly[0][1] for poly in self.sky_polys]
         heights.append(self.sky_polys[-1][1][1])
         return [float(h) for h in heights]
 
-    def surface(self) -> list[float]:
-        return self.drawn_surface()
-
     def _rebuild_surface(self) -> None:
         heights = (
-            list(self.surface_override)
-            if self.surface_override is not None
-            else self.drawn_surface()
+            list(self.surface_override) if self.surface_override is not None else self.surface()
         )
         if self.helipad_override is not None:
             self.helipad_y = self.helipad_override
@@ -159,23 +128,14 @@ class ReplayLander(LunarLander):
 
     def body_trace(self) -> tuple[Any, ...]:
         """Everything physical about the lander and legs, for exact trajectory checks."""
-        items: list[Any] = [self.game_over]
-        for body in (self.lander, *self.legs):
-            items += [
-                tuple(body.position),
-                body.angle,
-                tuple(body.linearVelocity),
-                body.angularVelocity,
-                body.awake,
-            ]
-        items += [leg.ground_contact for leg in self.legs]
-        return tuple(items)
+        return bodies_trace(self.game_over, self.agent_bodies(),
+                            (leg.ground_contact for leg in self.legs), awake=True)
 
 
-class LunarLanderAdapter(ReplayAdapter):
-    """``EnvAdapter`` for LunarLander-v3 with discrete actions (0 noop, 1 left, 2 main,
-    3 right). Success: the lander comes to rest; failure: body contact or off-screen;
-    truncation: ``max_steps`` steps from the state."""
+class LunarLanderSimulator(Box2DReplay):
+    """LunarLander-v3 with discrete actions (0 noop, 1 left, 2 main, 3 right). Success:
+    the lander comes to rest; failure: body contact or off-screen; truncation:
+    ``max_steps`` steps from the state. The engine uses it as ``LunarLanderAdapter``."""
 
     schema = SCHEMA
     max_steps = MAX_STEPS
@@ -183,27 +143,24 @@ class LunarLanderAdapter(ReplayAdapter):
     env_class = ReplayLander
     state_class = LanderState
     json_model = _StateJSON
-    env_name = "LunarLander"
+    name = "LunarLander"
     body = "lander"
     terrain_points = CHUNKS
-    probe_action = PROBE_ACTION
+    probe_action = 0
+    # the surface is set exactly by construction and helipad_y is derived from it
+    # (checked in layout_from_diff): nothing for the realised-view check to find
+    check_realised_view = False
 
     def __init__(self) -> None:
         super().__init__()
         self._searcher: LandingSearch | None = None
 
-    # -- the domain ---------------------------------------------------------------------
-    @staticmethod
-    def _configure(env: ReplayLander, state: LanderState) -> None:
-        env.surface_override = state.terrain
-        env.helipad_override = state.helipad_y
+    def configure(self, env: ReplayLander, layout: dict[str, Any] | None) -> None:
+        env.surface_override = None if layout is None else layout["terrain"]
+        env.helipad_override = None if layout is None else layout["helipad_y"]
 
-    @staticmethod
-    def _sim_action(action: Any) -> int:
-        return int(np.asarray(action).item())
-
-    @staticmethod
-    def _outcome(env: ReplayLander, obs: np.ndarray) -> Outcome | None:
+    def outcome(self, env: ReplayLander, obs: np.ndarray, reward: float, terminated: bool,
+                truncated: bool) -> Outcome | None:
         """φ first: a crash or leaving the screen is a failure even if the body also sleeps."""
         if env.game_over or abs(float(obs[0])) >= 1.0:
             return Outcome.FAILURE
@@ -211,8 +168,7 @@ class LunarLanderAdapter(ReplayAdapter):
             return Outcome.SUCCESS
         return None
 
-    @staticmethod
-    def _snapshot(env: ReplayLander) -> View:
+    def snapshot(self, env: ReplayLander) -> View:
         lander = env.lander
         return {
             "lander": {
@@ -231,46 +187,27 @@ class LunarLanderAdapter(ReplayAdapter):
             "helipad_y": float(env.helipad_y),
         }
 
-    def _terrain_candidate(self, state: LanderState, view: View, base: View) -> LanderState | None:
+    def layout_from_diff(self, state: Recipe, diff: ViewDiff) -> dict[str, Any]:
         """The surface heights may change, and the helipad with them if it stays level;
-        ``helipad_y`` follows the pad (``PAD_FACTOR``)."""
-        terrain = view["terrain"]
-        if any(t["x"] != b["x"] for t, b in zip(terrain, base["terrain"], strict=True)):
-            raise CandidateRejected("terrain[i].x is read-only (the chunks are fixed)")
-        heights = tuple(float(t["height"]) for t in terrain)
-        old = tuple(b["height"] for b in base["terrain"])
-        if heights == old and view["helipad_y"] == base["helipad_y"]:
-            return None
-        if not all(0.0 <= h <= H for h in heights):
-            raise CandidateRejected(f"a terrain height left the schema's bounds 0..{H:.3f}")
+        ``helipad_y`` follows the pad (``PAD_FACTOR``): a view leaves it as it was or
+        sets it to that value."""
+        heights = [float(t["height"]) for t in diff.new["terrain"]]
+        old = [t["height"] for t in diff.old["terrain"]]
         pad = [heights[i] for i in HELIPAD_CHUNKS]
         if max(pad) - min(pad) > _PAD_TOL:
             raise CandidateRejected("the helipad (terrain[4..6]) must stay level")
         pad_moved = pad != [old[i] for i in HELIPAD_CHUNKS]
-        helipad_y = pad[1] / PAD_FACTOR if pad_moved else base["helipad_y"]
-        if view["helipad_y"] != base["helipad_y"] and not math.isclose(
-            view["helipad_y"], helipad_y, rel_tol=0.0, abs_tol=_PAD_TOL
-        ):
+        was = diff.old["helipad_y"]
+        helipad_y = pad[1] / PAD_FACTOR if pad_moved else was
+        asked = diff.new["helipad_y"]
+        if asked != was and not math.isclose(asked, helipad_y, rel_tol=0.0, abs_tol=_PAD_TOL):
             raise CandidateRejected(
-                f"helipad_y {view['helipad_y']:.6f} disagrees with the pad surface "
+                f"helipad_y {asked:.6f} disagrees with the pad surface "
                 f"(terrain[4..6].height / {PAD_FACTOR} = {helipad_y:.6f})"
             )
-        return LanderState(
-            reset_seed=state.reset_seed,
-            terrain=heights,
-            helipad_y=helipad_y if pad_moved or state.helipad_y is not None else None,
-            actions=state.actions,
-            reseeds=state.reseeds,
-        )
-
-    @staticmethod
-    def _json_fields(state: LanderState) -> dict[str, Any]:
-        return {"helipad_y": state.helipad_y, "actions": list(state.actions)}
-
-    def _state_fields(self, parsed: _StateJSON) -> dict[str, Any]:
-        if any(a not in range(4) for a in parsed.actions):
-            raise ValueError("not a LunarLander state: actions must be 0..3")
-        return {"helipad_y": parsed.helipad_y, "actions": tuple(parsed.actions)}
+        recorded = (self.recipe_layout(state) or {}).get("helipad_y")
+        keep = pad_moved or recorded is not None
+        return {"terrain": heights, "helipad_y": helipad_y if keep else None}
 
     # -- bounded search ---------------------------------------------------------------
     def search_winning_actions(
@@ -297,3 +234,12 @@ class LunarLanderAdapter(ReplayAdapter):
         super().close()
         if self._searcher is not None:
             self._searcher.close()
+
+
+class LunarLanderAdapter(KeepCheckedSwitch, wrapper_class(LunarLanderSimulator)):  # type: ignore[misc]
+    """``LunarLanderSimulator`` as an ``EnvAdapter``: what specs name, the engine builds
+    and the tests hold (``from_view`` validates against the schema, then ``apply_diff``)."""
+
+
+__all__ = ["PAD_FACTOR", "LanderState", "LunarLanderAdapter", "LunarLanderSimulator",
+           "ReplayLander"]

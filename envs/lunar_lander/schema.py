@@ -15,12 +15,13 @@ between ``x = 8`` and ``x = 12``) is flat at ``0.99 * helipad_y``. A view holds 
 *surface* heights (what a spec reasons about: clearance, contact); the raw draws are an
 implementation detail the adapter keeps so that all other random draws are unchanged.
 
-Read-only variables: ``lander`` and ``terrain[i].x`` are results of replaying the
-episode, not parameters. A view in which they changed is rejected (``CandidateRejected``).
-``helipad_y`` follows the pad: the adapter sets it to ``terrain[5].height / 0.99`` when
-the pad moves, which keeps the observed height (measured from the pad) the real one. A
-view must keep the pad level (``terrain[4..6]`` equal); ``helipad_y`` in a view may be
-left untouched or set to that value, anything else is rejected.
+Read-only variables (marked ``readonly``, so the schema rejects a view that changes
+them): ``lander`` and ``terrain[i].x`` are results of replaying the episode, not
+parameters. ``helipad_y`` follows the pad: the adapter sets it to
+``terrain[5].height / 0.99`` when the pad moves, which keeps the observed height
+(measured from the pad) the real one. A view must keep the pad level (``terrain[4..6]``
+equal); ``helipad_y`` in a view may be left untouched or set to that value, anything else
+is rejected (the adapter's checks: the schema cannot say either).
 """
 
 from pifuzz_dsl.schema import BoolType, FloatType, ListType, RecordType, StateSchema
@@ -67,11 +68,15 @@ SCHEMA = StateSchema(
                 "angular_velocity": FloatType(lo=-OMEGA_MAX, hi=OMEGA_MAX),
                 "left_leg_contact": BoolType(),
                 "right_leg_contact": BoolType(),
-            }
+            },
+            readonly=True,
         ),
         "terrain": ListType(
             element=RecordType(
-                fields={"x": FloatType(lo=0.0, hi=W), "height": FloatType(lo=0.0, hi=H)}
+                fields={
+                    "x": FloatType(lo=0.0, hi=W, readonly=True),
+                    "height": FloatType(lo=0.0, hi=H),
+                }
             ),
             length=CHUNKS,
         ),

@@ -209,6 +209,10 @@ class ReplayAdapter(NarrowAdapter):
     """Relative and absolute tolerance of that check for float variables."""
     name: ClassVar[str] = ""
     """The domain's name in messages (default: the class name)."""
+    start_is_editable: ClassVar[bool] = True
+    """May an edit of a state without a prefix change what ``reset`` leaves (a start
+    position)? False: the start is a result too (Box2D: the bodies after ``reset``'s own
+    first world step), so step 0 is compared for every candidate."""
 
     keep_checked_simulators: bool = True
     """Roll a checked candidate out from the simulator its check left (see ``PARKED_LIMIT``)."""
@@ -355,7 +359,7 @@ class ReplayAdapter(NarrowAdapter):
         # an edit of a state with no prefix may change the start itself: that is the edit,
         # not a change of the past, so step 0 is compared only when a prefix follows it
         self._record(env, 0, (obs, 0.0, False, False), trace,
-                     reference if state.actions else None)
+                     reference if state.actions or not self.start_is_editable else None)
         reseeds = dict(state.reseeds)
         for i, action in enumerate(state.actions):
             if i in reseeds:
@@ -513,17 +517,21 @@ class ReplayAdapter(NarrowAdapter):
                 self._park(candidate, key, env, obs)
                 parked = True
         except _Diverged as err:
-            where = (f"step {err.step} of the {prefix}-step prefix" if err.step <= prefix
-                     else "the probe step past the prefix")
-            raise CandidateRejected(
-                f"the edit changes the replayed episode: the run differs from the original's "
-                f"at {where}"
-            ) from None
+            raise CandidateRejected(self.diverged_reason(err.step, prefix)) from None
         finally:
             if not parked:
                 self._give(key, env)
         object.__setattr__(candidate, "_obs", np.array(obs))
         object.__setattr__(candidate, "_view", view)
+
+    def diverged_reason(self, step: int, prefix: int) -> str:
+        """The rejection reason of a candidate whose replay differs from the original's
+        first at ``step`` (0: right after ``reset``; ``prefix + 1``: the probe step). A
+        domain may say it in its own words (the lander touched the changed terrain)."""
+        where = (f"step {step} of the {prefix}-step prefix" if step <= prefix
+                 else "the probe step past the prefix")
+        return ("the edit changes the replayed episode: the run differs from the original's "
+                f"at {where}")
 
     def check_realised(self, requested: View, view: View) -> None:
         """Raise ``CandidateRejected`` unless the replayed candidate's ``view`` shows the
