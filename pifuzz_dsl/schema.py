@@ -163,3 +163,49 @@ class StateSchema(_Frozen):
     variables: dict[str, FieldType]
     helpers: dict[str, HelperSignature] = Field(default_factory=dict)
     doc: str = ""
+
+
+def without_marks(t: FieldType) -> FieldType:
+    """``t`` with every read-only mark and set identity at its default.
+
+    Marks are the adapter's to enforce (the wrapper checks them on every candidate view);
+    the IR records the state's shape and bounds only, so that an adapter that gains marks
+    leaves the IRs compiled before (from specs without a ``state`` block) re-provable."""
+    update: dict[str, object] = {"readonly": False}
+    if isinstance(t, RecordType):
+        update["fields"] = {name: without_marks(f) for name, f in t.fields.items()}
+    elif isinstance(t, ListType):
+        update["element"] = without_marks(t.element)
+    elif isinstance(t, SetType):
+        update["element"] = without_marks(t.element)
+        update["identity"] = None
+    return t.model_copy(update=update)
+
+
+def readonly_keys(variables: dict[str, FieldType]) -> frozenset[str]:
+    """The state keys (``lander``, ``terrain[*].x``, the compiler's key notation) marked
+    read-only; a mark covers everything under it, see ``is_readonly``."""
+    out: set[str] = set()
+
+    def walk(key: str, t: FieldType) -> None:
+        if t.readonly:
+            out.add(key)
+            return
+        if isinstance(t, RecordType):
+            for name, f in t.fields.items():
+                walk(f"{key}.{name}", f)
+        elif isinstance(t, ListType | SetType):
+            walk(f"{key}[*]", t.element)
+
+    for name, t in variables.items():
+        walk(name, t)
+    return frozenset(out)
+
+
+def is_readonly(key: str, readonly: frozenset[str]) -> str | None:
+    """The read-only key that covers ``key`` (itself or an enclosing record, list or
+    set), or ``None`` when ``key`` may be written."""
+    for r in readonly:
+        if key == r or key.startswith((r + ".", r + "[*]")):
+            return r
+    return None

@@ -88,9 +88,11 @@ class OpChecker(TypingRules, InferRules, ProofRules):
         harder: dict[str, list[Entry]],
         bag: DiagnosticBag,
         source_lines: list[str],
+        readonly: frozenset[str] = frozenset(),
     ) -> None:
         self.op = op
         self.vars = variables
+        self.readonly = readonly
         self.helpers = helpers
         self.harder = harder
         self.bag = bag
@@ -390,6 +392,8 @@ class OpChecker(TypingRules, InferRules, ProofRules):
             self.err("RLX212", f"cannot remove from `{coll_key}`: only sets change size "
                      "(a list has a fixed length)", e.pos)
             return None
+        if not self.writable(coll_key, e.pos):
+            return None
         if self.loops:
             self.err("RLX213", f"`remove {e.name}` inside a loop runs once per iteration, "
                      f"but `{e.name}` can be removed only once", e.pos,
@@ -417,6 +421,8 @@ class OpChecker(TypingRules, InferRules, ProofRules):
         if not isinstance(ti.type, SetType):
             self.err("RLX212", f"cannot add to `{self.text_of(e.coll.pos)}`: only sets change "
                      "size", e.coll.pos)
+            return None
+        if not self.writable(ti.key, e.coll.pos):
             return None
         elem = ti.type.element
         fields_ir: dict[str, Any] = {}

@@ -39,6 +39,8 @@ from pifuzz_dsl.schema import (
     RecordType,
     SetType,
     StateSchema,
+    readonly_keys,
+    without_marks,
 )
 from pifuzz_dsl.trust import for_spec_file
 
@@ -206,6 +208,7 @@ class _Compiler:
                       f"domain `{schema.domain}`", domain.pos)
 
         variables = self.state_vars(state, schema)
+        readonly = readonly_keys(schema.variables) if schema is not None else frozenset()
         helpers = dict(schema.helpers) if schema is not None else {}
         harder_items = harder_block.items if harder_block else []
         harder = self.harder(harder_items, variables)
@@ -218,7 +221,8 @@ class _Compiler:
                 continue
             names[op.name] = op
             try:
-                infos.append(OpChecker(op, variables, helpers, harder, bag, self.lines).run())
+                infos.append(OpChecker(op, variables, helpers, harder, bag, self.lines,
+                                       readonly=readonly).run())
             except RecursionError:  # last resort, see compile_text
                 bag.error("RLX106", f"operation `{op.name}` nests too deeply to be checked",
                           op.name_pos, help="nest expressions and loops less deeply")
@@ -265,7 +269,7 @@ class _Compiler:
                 self.bag.error("RLX105", "no `state` block and no adapter schema: nothing "
                                "declares the state", None)
                 return {}
-            return dict(schema.variables)
+            return {name: without_marks(t) for name, t in schema.variables.items()}
         out: dict[str, FieldType] = {}
         for v in state.variables:
             if v.name in out:

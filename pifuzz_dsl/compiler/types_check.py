@@ -28,6 +28,7 @@ from pifuzz_dsl.schema import (
     ListType,
     RecordType,
     SetType,
+    is_readonly,
 )
 
 BUILTINS = {"abs": 1, "min": 2, "max": 2, "clamp": 3, "len": 1}
@@ -128,6 +129,8 @@ class TypingRules(Reporter):
     Mixed into ``checker.OpChecker``; the attributes below are set up there."""
 
     vars: dict[str, FieldType]
+    readonly: frozenset[str]
+    """State keys the adapter's schema marks read-only (``schema.readonly_keys``)."""
     helpers: dict[str, HelperSignature]
     scope: dict[str, Sym]
     info: OpInfo
@@ -199,6 +202,8 @@ class TypingRules(Reporter):
         if r is None:
             return None
         ti, ir = r
+        if not self.writable(ti.key, p.pos):
+            return None
         if not p.steps:
             if root is not None and root.scalar_loop:
                 return ti, emit.loopvar(p.root)
@@ -208,6 +213,20 @@ class TypingRules(Reporter):
                 return None
             return ti, emit.state(p.root)
         return ti, ir
+
+    def writable(self, key: str | None, pos: ast.Pos | None) -> bool:
+        """RLX217: an operation may not change what the adapter's schema marks read-only
+        (a result of the simulation, such as a body's position): every candidate that
+        did would be rejected at run time, so the operation could never apply."""
+        cover = is_readonly(key, self.readonly) if key is not None else None
+        if cover is None:
+            return True
+        what = f"`{key}`" if cover == key else f"`{key}` (inside `{cover}`)"
+        self.err("RLX217", f"{what} is read-only in the adapter's schema: it is a result "
+                 "of the simulation, and an operation may not change it", pos,
+                 help="change the scenario parameters that produce it instead, or drop "
+                 "this effect")
+        return False
 
     def key_type(self, key: str | None) -> FieldType | None:
         """The declared type of a state key such as ``cars[*].speed``."""

@@ -53,6 +53,7 @@ CODES: dict[str, str] = {
     "class, or its module fails to import); follow-on diagnostics are dropped",
     "RLX216": "policy the spec names cannot be found (model file, code file or module, "
     "or the name in it)",
+    "RLX217": "effect changes a variable the adapter's schema marks read-only",
     "RLX301": "spec bounds exceed the adapter's bounds",
     "RLX302": "effect can leave the variable's declared domain (no guard or clamp)",
     "RLX303": "empty or malformed range",
