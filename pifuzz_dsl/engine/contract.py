@@ -338,7 +338,9 @@ def set_horizon(adapter: EnvAdapter, steps: int) -> bool:
 @contextmanager
 def _horizon(adapter: EnvAdapter, steps: int) -> Iterator[int]:
     """Cut the adapter's runs at ``steps`` for the checks, restored afterwards."""
-    own = "max_steps" in vars(adapter)
+    # an instance attribute, or a property (a wrapped narrow adapter): assigned back
+    own = "max_steps" in vars(adapter) or isinstance(
+        getattr(type(adapter), "max_steps", None), property)
     before = adapter.max_steps
     if not set_horizon(adapter, max(1, min(int(before), steps))):
         yield int(before)
