@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pifuzz_dsl.engine.oracles import REGISTRY
 from pifuzz_dsl.engine.store import BUGS_FILE
 from pifuzz_dsl.reports.figure import common_grid_size, plot_bugs_vs_pool
 from pifuzz_dsl.reports.runs import CampaignRun, oracle_order
@@ -169,20 +170,6 @@ def _describe_outcomes(outcomes: Any) -> str:
     return ", ".join(parts)
 
 
-# Which bug of a state to show and replay: one with a witness, the most specific first.
-_REPRESENTATIVE_ORDER = (
-    "mmseedbug2bug",
-    "mmseedbugbasic",
-    "mmbug",
-    "mmbugsound",
-    "mmseedbugext",
-    "ruleseedbug",
-    "perfectbug",
-    "perfectseedbug",
-    "failureseedbug",
-)
-
-
 @dataclass
 class BuggyState:
     run: CampaignRun
@@ -193,8 +180,9 @@ class BuggyState:
 
 
 def _rank(oracle: str) -> int:
-    order = _REPRESENTATIVE_ORDER
-    return order.index(oracle) if oracle in order else len(order)
+    """Which bug of a state to show and replay: the oracle's own rank (``Oracle.rank``:
+    one with a witness, the most specific first); another version's oracles last."""
+    return REGISTRY.rank(oracle)
 
 
 def top_states(runs: list[CampaignRun], limit: int = TOP_BUGS) -> list[BuggyState]:
