@@ -52,7 +52,7 @@ from envs.highway.observation import AHEAD, BEHIND, OBS_SIZE, observe, observe_b
 from envs.highway.render import render_state
 from envs.highway.schema import MAX_CARS, N_LANES, SCHEMA
 from envs.highway.serialize import state_from_json, state_to_json
-from pifuzz_dsl.domain import NarrowAdapter, ViewDiff
+from pifuzz_dsl.domain import SnapshotAdapter, ViewDiff
 from pifuzz_dsl.domain.wrapper import wrapper_class
 from pifuzz_dsl.engine.adapter import (
     ActFn,
@@ -61,7 +61,6 @@ from pifuzz_dsl.engine.adapter import (
     Run,
     SearchBudget,
     SearchResult,
-    StepResult,
     View,
 )
 
@@ -106,25 +105,24 @@ def diversity_vector(state: HighwayState) -> np.ndarray:
     return np.array([state.ego_lane, state.ego_cell, state.ego_speed, *gaps], dtype=np.float64)
 
 
-class HighwaySimulator(NarrowAdapter):
-    """The Highway simulator and its views; the engine uses it as ``HighwayAdapter``."""
+class HighwaySimulator(SnapshotAdapter):
+    """The Highway simulator and its views; the engine uses it as ``HighwayAdapter``.
+    A state is a frozen value, so it is its own snapshot (``restore``/``capture``)."""
 
     schema: ClassVar = SCHEMA
     gamma: float = GAMMA
+    ends_at_horizon = True
 
     def __init__(self, max_steps: int = DEFAULT_MAX_STEPS, traffic: str = TRAFFIC_ENTRY) -> None:
         """``traffic``: ``"entry"`` (``pifuzz/Highway-v0``) or ``"stochastic"`` (``-v1``;
         a spec selects it with ``adapter "...:HighwayAdapter" { traffic: "stochastic" }``)."""
+        super().__init__()
         if max_steps < 1:
             raise ValueError(f"max_steps must be ≥ 1, got {max_steps}")
         self.max_steps = max_steps
         self.traffic = check_traffic(traffic)
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
-        self._state: HighwayState | None = None
-        self._seed = 0
-        self._steps = 0
-        self._done = False
         self._view_of: HighwayState | None = None
         self._view: View = {}
 
@@ -132,42 +130,27 @@ class HighwaySimulator(NarrowAdapter):
     def random_init(self, rng: np.random.Generator) -> HighwayState:
         return random_initial_state(rng)
 
-    def set_state(self, state: HighwayState) -> None:
+    def restore(self, state: HighwayState) -> HighwayState:
         if not isinstance(state, HighwayState):
             raise TypeError(f"expected a HighwayState, got {type(state).__name__}")
-        self._state = state
-        self._steps = 0
-        self._done = False
+        return state
+
+    def capture(self, live: HighwayState) -> HighwayState:
+        return live
 
     def set_seed(self, seed: int) -> None:
         """The traffic seed of the run; 0 until set."""
-        self._seed = normalize_seed(seed)
+        super().set_seed(normalize_seed(seed))
 
-    def _current(self) -> HighwayState:
-        if self._state is None:
-            raise RuntimeError("set_state() before step()/get_state()/observe()")
-        return self._state
+    def advance(
+        self, state: HighwayState, action: Any
+    ) -> tuple[HighwayState, float, Outcome | None]:
+        nxt, outcome = step_scalar(state, int(np.asarray(action).reshape(())), self.seed,
+                                   self.traffic)
+        return nxt, _REWARD.get(outcome, 0.0), _OUTCOME.get(outcome)
 
-    def step(self, action: Any) -> StepResult:
-        state = self._current()
-        if self._done:
-            raise RuntimeError("the run has ended; set_state() to start another")
-        nxt, outcome = step_scalar(
-            state, int(np.asarray(action).reshape(())), self._seed, self.traffic
-        )
-        self._state = nxt
-        self._steps += 1
-        result: Outcome | None = _OUTCOME.get(outcome)
-        if result is None and self._steps >= self.max_steps:
-            result = Outcome.TRUNCATED
-        self._done = result is not None
-        return StepResult(observe(nxt), _REWARD.get(outcome, 0.0), result)
-
-    def get_state(self) -> HighwayState:
-        return self._current()
-
-    def observe(self) -> np.ndarray:
-        return observe(self._current())
+    def observation(self, state: HighwayState) -> np.ndarray:
+        return observe(state)
 
     # -- what the engine needs around it -------------------------------------------
     def state_vector(self, state: HighwayState) -> np.ndarray:

@@ -83,12 +83,11 @@ from envs.highway_env.schema import (
     SCHEMA,
     VEHICLE_LENGTH,
 )
-from pifuzz_dsl.domain import NarrowAdapter, ViewDiff
+from pifuzz_dsl.domain import SnapshotAdapter, ViewDiff
 from pifuzz_dsl.domain.wrapper import wrapper_class
 from pifuzz_dsl.engine.adapter import (
     CandidateRejected,
     Outcome,
-    StepResult,
     View,
 )
 
@@ -217,15 +216,17 @@ def _decode(data: Any) -> Any:
     raise ValueError(f"unexpected JSON object with keys {sorted(data)}")
 
 
-class HighwayEnvSimulator(NarrowAdapter):
+class HighwayEnvSimulator(SnapshotAdapter):
     """highway-env ``highway-fast-v0`` with ``lanes_count`` lanes and ``vehicles_count``
     traffic vehicles. Kinematics observations (5 × 5, normalised), DiscreteMetaAction.
     The engine uses it as ``HighwayEnvAdapter``."""
 
     schema: ClassVar = SCHEMA
     gamma: float = GAMMA
+    ends_at_horizon = True
 
     def __init__(self, lanes_count: int = 2, vehicles_count: int = 10) -> None:
+        super().__init__()
         if not 1 <= int(lanes_count) <= N_LANES:
             raise ValueError(f"lanes_count must be 1..{N_LANES} (the schema's lanes)")
         if not 0 <= int(vehicles_count) <= MAX_VEHICLES:
@@ -243,12 +244,7 @@ class HighwayEnvSimulator(NarrowAdapter):
         self.observation_space = self._template.observation_space
         self.action_space = self._template.action_space
         self._attrs = {name: self._attribute_names(cls) for name, cls in VEHICLE_CLASSES.items()}
-        self._env: AbstractEnv | None = None
-        self._ids: tuple[int, ...] = ()
-        self._next_id = 0
-        self._seed = 0
-        self._steps = 0
-        self._done = False
+        self._stepped: tuple[HighwayEnvState, np.ndarray] | None = None
         self._viewer: Any = None
         self._view_of: HighwayEnvState | None = None
         self._view: View = {}
@@ -276,49 +272,50 @@ class HighwayEnvSimulator(NarrowAdapter):
         n = len(env.road.vehicles)
         return HighwayEnvState(env=env, ids=tuple(range(n)), next_id=n)
 
-    def set_state(self, state: HighwayEnvState) -> None:
+    def restore(self, state: HighwayEnvState) -> HighwayEnvState:
+        """A private copy to step (the stored snapshot is never stepped), seeded."""
         if not isinstance(state, HighwayEnvState):
             raise TypeError(f"expected a HighwayEnvState, got {type(state).__name__}")
-        self._env = copy.deepcopy(state.env)  # the stored snapshot is never stepped
-        self._ids, self._next_id = state.ids, state.next_id
-        self._steps = 0
-        self._done = False
-        _install_rng(self._env, self._seed)
+        live = HighwayEnvState(env=copy.deepcopy(state.env), ids=state.ids, next_id=state.next_id)
+        _install_rng(live.env, self.seed)
+        return live
+
+    def capture(self, live: HighwayEnvState) -> HighwayEnvState:
+        return HighwayEnvState(env=copy.deepcopy(live.env), ids=live.ids, next_id=live.next_id)
 
     def set_seed(self, seed: int) -> None:
         """Seed the environment's generator (stepping draws nothing: module docstring)."""
-        self._seed = int(seed)
-        if self._env is not None:
-            _install_rng(self._env, self._seed)
+        super().set_seed(seed)
+        if self._live is not None:
+            _install_rng(self._live.env, self.seed)
 
-    def _current(self) -> AbstractEnv:
-        if self._env is None:
-            raise RuntimeError("set_state() before step()/get_state()/observe()")
-        return self._env
-
-    def step(self, action: Any) -> StepResult:
-        env = self._current()
-        if self._done:
-            raise RuntimeError("the run has ended; set_state() to start another")
+    def advance(
+        self, state: HighwayEnvState, action: Any
+    ) -> tuple[HighwayEnvState, float, Outcome | None]:
+        """``env.step`` on the live copy, in place; a crash of the ego is a failure."""
         a = int(np.asarray(action).reshape(()))
         if not 0 <= a < int(self.action_space.n):  # type: ignore[attr-defined]
             raise ValueError(f"action {a} is outside 0..{self.action_space.n - 1}")  # type: ignore[attr-defined]
-        obs, reward, terminated, _truncated, _info = env.step(a)
-        self._steps += 1
-        outcome: Outcome | None = None
-        if terminated:
-            outcome = Outcome.FAILURE
-        elif self._steps >= self.max_steps:
-            outcome = Outcome.TRUNCATED
-        self._done = outcome is not None
-        return StepResult(np.asarray(obs), float(reward), outcome)
+        obs, reward, terminated, _truncated, _info = state.env.step(a)
+        self._stepped = (state, np.asarray(obs))
+        return state, float(reward), Outcome.FAILURE if terminated else None
 
-    def get_state(self) -> HighwayEnvState:
-        env = self._current()
-        return HighwayEnvState(env=copy.deepcopy(env), ids=self._ids, next_id=self._next_id)
+    def observation(self, state: HighwayEnvState) -> np.ndarray:
+        """The Kinematics observation; right after a step, the one ``env.step`` made."""
+        stepped, self._stepped = self._stepped, None
+        if stepped is not None and stepped[0] is state:
+            return stepped[1]
+        return state.env.observation_type.observe()
 
-    def observe(self) -> np.ndarray:
-        return self._current().observation_type.observe()
+    @property
+    def _env(self) -> AbstractEnv | None:
+        """The live environment (``None`` before ``set_state``), for inspection."""
+        return None if self._live is None else self._live.env
+
+    @property
+    def _ids(self) -> tuple[int, ...]:
+        """The view ids of the live environment's vehicles."""
+        return () if self._live is None else self._live.ids
 
     # -- what the engine needs around it -------------------------------------------
     def state_vector(self, state: HighwayEnvState) -> np.ndarray:

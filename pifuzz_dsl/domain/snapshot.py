@@ -45,17 +45,26 @@ class SnapshotAdapter(NarrowAdapter):
 
     state_class: ClassVar[type | None] = None
     """The state's type, for the default JSON round trip (``None``: write your own)."""
+    ends_at_horizon: ClassVar[bool] = False
+    """``True``: the ``max_steps``-th step of a run (counted from ``set_state``) that does
+    not end it otherwise is ``Outcome.TRUNCATED``, and a step after a run ended raises
+    ``RuntimeError``, so the adapter's runs end by themselves, as in an adapter that
+    counted its steps. ``False``: the engine's loop bounds the run."""
 
     def __init__(self) -> None:
         self._live: Any = None
         self._seed = 0
+        self._steps = 0
+        self._ended = False
 
     # -- what a domain supplies -------------------------------------------------------
     @abstractmethod
     def advance(self, state: State, action: Any) -> tuple[State, float, Outcome | None]:
-        """One step from ``state`` (which it may not mutate) under ``action``: the next
-        state, the reward and the outcome (``None`` while the episode goes on). Draw
-        randomness from ``self.rng(...)`` keyed by what the draw is about."""
+        """One step from ``state`` under ``action``: the next state, the reward and the
+        outcome (``None`` while the episode goes on). Draw randomness from
+        ``self.rng(...)`` keyed by what the draw is about. ``state`` is the live copy
+        (``restore``'s): a frozen value is left alone, a simulator stepped in place may
+        change it and return it."""
 
     @abstractmethod
     def observation(self, state: State) -> np.ndarray:
@@ -81,6 +90,8 @@ class SnapshotAdapter(NarrowAdapter):
 
     def set_state(self, state: State) -> None:
         self._live = self.restore(state)
+        self._steps = 0
+        self._ended = False
 
     def set_seed(self, seed: int) -> None:
         self._seed = int(seed)
@@ -89,8 +100,16 @@ class SnapshotAdapter(NarrowAdapter):
         return self.capture(self._require())
 
     def step(self, action: Any) -> StepResult:
-        nxt, reward, outcome = self.advance(self._require(), action)
+        live = self._require()
+        if self._ended:
+            raise RuntimeError("the run has ended; set_state() to start another")
+        nxt, reward, outcome = self.advance(live, action)
         self._live = nxt
+        if self.ends_at_horizon:
+            self._steps += 1
+            if outcome is None and self._steps >= self.max_steps:
+                outcome = Outcome.TRUNCATED
+            self._ended = outcome is not None
         return StepResult(self.observation(nxt), float(reward), outcome)
 
     def observe(self) -> np.ndarray:
