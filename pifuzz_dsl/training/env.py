@@ -29,6 +29,18 @@ SEED_BOUND = 2**31
 """Seeds drawn for episodes from the adapter's own initial states lie in ``[0, 2**31)``."""
 
 
+def plain_space(space: gym.Space) -> gym.Space:
+    """``space`` as gymnasium's own class. An adapter may subclass ``Discrete`` or ``Box``
+    (a faster membership test, say); SB3 pickles the class into every zip it saves, so a
+    subclass would make the new policy unreadable without the adapter's module, and the
+    safe loader compares spaces by class name. Other spaces pass as they are."""
+    if isinstance(space, gym.spaces.Discrete):
+        return gym.spaces.Discrete(int(space.n), start=int(space.start))
+    if isinstance(space, gym.spaces.Box):
+        return gym.spaces.Box(space.low, space.high, space.shape, space.dtype)
+    return space
+
+
 class BugStartEnv(gym.Env):
     """Episodes of ``adapter``; a share ``share`` of them starts from ``starts``."""
 
@@ -42,8 +54,8 @@ class BugStartEnv(gym.Env):
         self.adapter = adapter
         self.starts = list(starts)
         self.share = float(share)
-        self.observation_space = adapter.observation_space
-        self.action_space = adapter.action_space
+        self.observation_space = plain_space(adapter.observation_space)
+        self.action_space = plain_space(adapter.action_space)
         self.last_start: StartState | None = None
         """The start of the current episode (``None``: the adapter's own initial state)."""
         self.episode_seed = 0

@@ -137,3 +137,24 @@ def test_sb3_vec_env_steps_and_is_seeded() -> None:
     a, b = run(11), run(11)
     assert a == b
     assert run(12) != a
+
+
+def test_adapter_space_subclasses_become_gymnasium_spaces() -> None:
+    """A saved model records the env's space classes: they must be gymnasium's own."""
+    import gymnasium as gym
+
+    class FastDiscrete(gym.spaces.Discrete):
+        pass
+
+    class FastActions(HighwayAdapter):
+        @property
+        def action_space(self) -> gym.Space:
+            return FastDiscrete(5)
+
+    adapter = FastActions(traffic="stochastic")
+    assert type(adapter.action_space) is FastDiscrete
+    env = BugStartEnv(adapter, STARTS, 0.5)
+    assert type(env.action_space) is gym.spaces.Discrete
+    assert env.action_space.n == adapter.action_space.n
+    assert type(env.observation_space) is gym.spaces.Box
+    assert env.observation_space == adapter.observation_space
