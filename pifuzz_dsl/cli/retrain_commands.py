@@ -43,6 +43,38 @@ def _check_out(out: Path) -> str | None:
     return None
 
 
+SAME_ENVIRONMENT = ("domain", "env_id", "adapter", "variables")
+"""The IR entries training depends on: the simulator, its binding and the state schema.
+The operators, the ranking and the settings do not change what a start state is."""
+
+
+def _other_spec(campaign: Path, recorded_hash: str | None, ir: dict[str, Any],
+                spec: Path) -> str | None:
+    """Why the campaign's states are not states of ``spec``'s environment (None: they are).
+
+    The same IR hash is the same spec. A spec whose text changed since (a comment, an
+    operator) still fits when it binds the same environment, adapter and state variables
+    as the campaign's IR copy, which is compared entry by entry."""
+    if recorded_hash is not None and recorded_hash == ir.get("ir_hash"):
+        return None
+    from pifuzz_dsl.engine.store import IR_FILE, StoreError, read_json_file
+
+    path = campaign / IR_FILE
+    try:
+        recorded = read_json_file(path, "IR file")
+    except StoreError as err:
+        return str(err)
+    if not isinstance(recorded, dict):
+        return f"{path}: not a JSON object"
+    for key in SAME_ENVIRONMENT:
+        if recorded.get(key) != ir.get(key):
+            shown = json.dumps(recorded.get(key))
+            shown = shown if len(shown) <= 60 else shown[:57] + "..."
+            return (f"{path}: the campaign was grown from another spec: its {key} is "
+                    f"{shown}, {spec}'s differs; retrain on a campaign of this spec")
+    return None
+
+
 def retrain(
     spec: Annotated[Path, typer.Argument(help="The campaign's spec (.relax) or compiled IR.")],
     campaign: Annotated[Path, typer.Option("--campaign", help="A campaign folder of this "
@@ -103,10 +135,9 @@ def retrain(
     except (LoadError, RecordError, StoreError) as err:
         raise _fail(str(err)) from None
     compiled = loaded.compiled
-    if meta.spec.ir_hash is not None and meta.spec.ir_hash != compiled.ir_hash:
-        raise _fail(f"{campaign}/campaign.json: the campaign was grown from another spec "
-                    f"(spec.ir_hash {meta.spec.ir_hash[:12]}..., {spec} compiles to "
-                    f"{compiled.ir_hash[:12]}...; source {meta.spec.source})")
+    problem = _other_spec(campaign, meta.spec.ir_hash, loaded.ir, spec)
+    if problem:
+        raise _fail(problem)
     oracles = [o.strip() for o in oracle.split(",") if o.strip()] if oracle else None
 
     def make_adapter() -> Any:

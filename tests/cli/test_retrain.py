@@ -121,3 +121,18 @@ def test_help_says_pickles_run_code() -> None:
     result = runner.invoke(app, ["retrain", "--help"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
     assert "RUNS CODE" in result.output and "--trust-pickle" in result.output
+
+
+def test_a_spec_edited_since_the_campaign_still_fits_unless_its_environment_differs() -> None:
+    """Comments or operators may change (another IR hash); domain, env, adapter and state
+    variables may not."""
+    from pifuzz_dsl.cli.retrain_commands import SAME_ENVIRONMENT, _other_spec
+
+    ir = json.loads((CAMPAIGN / "spec.ir.json").read_text())
+    edited = {**ir, "ir_hash": "0" * 64, "spec_source": "# a new comment\n" + ir["spec_source"],
+              "operators": []}
+    assert _other_spec(CAMPAIGN, ir["ir_hash"], edited, SPEC) is None
+    for key in SAME_ENVIRONMENT:
+        other = {**edited, key: "something else"}
+        message = _other_spec(CAMPAIGN, ir["ir_hash"], other, SPEC)
+        assert message is not None and f"its {key} is" in message
