@@ -87,18 +87,19 @@ def may_touch_changed_terrain(env: Any, reference: Counter[Box]) -> bool:
     return False
 
 
-def bodies_trace(game_over: bool, bodies: Iterable[Any], contacts: Iterable[bool],
+def bodies_trace(game_over: bool, bodies: Iterable[Any], contacts: tuple[bool, ...],
                  awake: bool = False) -> tuple[Any, ...]:
     """Everything physical about ``bodies`` (position, angle, velocities, and whether each
     is awake when ``awake``), with the episode's ``game_over`` flag and the legs' ground
-    contacts: equal traces mean the same trajectory, bit for bit."""
+    contacts: equal traces mean the same trajectory, bit for bit. (Called after every
+    replayed step of a checked candidate, so it builds one list and no generators.)"""
     items: list[Any] = [game_over]
     for body in bodies:
-        items += [tuple(body.position), body.angle, tuple(body.linearVelocity),
-                  body.angularVelocity]
+        items += (tuple(body.position), body.angle, tuple(body.linearVelocity),
+                  body.angularVelocity)
         if awake:
             items.append(body.awake)
-    items += list(contacts)
+    items += contacts
     return tuple(items)
 
 

@@ -88,8 +88,9 @@ class ReplayWalker(BipedalWalker):
 
     def body_trace(self) -> tuple[Any, ...]:
         """Everything physical about hull and legs, for exact trajectory checks."""
-        return bodies_trace(self.game_over, self.agent_bodies(),
-                            (self.legs[1].ground_contact, self.legs[3].ground_contact))
+        legs = self.legs
+        return bodies_trace(self.game_over, (self.hull, *legs),
+                            (legs[1].ground_contact, legs[3].ground_contact))
 
 
 class BipedalWalkerSimulator(Box2DReplay):

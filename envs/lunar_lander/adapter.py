@@ -128,8 +128,9 @@ class ReplayLander(LunarLander):
 
     def body_trace(self) -> tuple[Any, ...]:
         """Everything physical about the lander and legs, for exact trajectory checks."""
-        return bodies_trace(self.game_over, self.agent_bodies(),
-                            (leg.ground_contact for leg in self.legs), awake=True)
+        legs = self.legs
+        return bodies_trace(self.game_over, (self.lander, *legs),
+                            (legs[0].ground_contact, legs[1].ground_contact), awake=True)
 
 
 class LunarLanderSimulator(Box2DReplay):
