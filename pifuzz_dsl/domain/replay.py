@@ -67,9 +67,11 @@ TRACE_CACHE = 8
 hundreds of candidates of one state)."""
 PARKED_LIMIT = 2 * BATCH_WORKERS
 """Checked candidates whose simulator is kept where the check left it."""
-SPARE_LIMIT = 8
+SPARE_LIMIT = PARKED_LIMIT
 """Idle simulators kept per env key (a layout given by constructor arguments has one key
-per layout; more idle ones are closed)."""
+per layout; more idle ones are closed): as many as can be parked, since a batch of parked
+candidates' rollouts frees that many at once and the next checks take them again (with 8,
+LunarLander built a new env for about every other checked candidate)."""
 
 
 def canonical_json(value: Any) -> str:
@@ -582,6 +584,11 @@ class ReplayAdapter(NarrowAdapter):
                 worker._parked[state] = parked  # its set_state starts from it
             worker.set_state(state)
             worker.set_seed(seed)
+            # the simulator a parked candidate's worker set aside comes back here, where
+            # the next checks need one (else every checked candidate builds a new env)
+            for key, pool in worker._spares.items():
+                while pool:
+                    self._give(key, pool.pop())
         live = list(range(len(pairs)))
         for step in range(self.max_steps):
             if not live:
