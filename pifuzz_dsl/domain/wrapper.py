@@ -7,8 +7,9 @@ an old `EnvAdapter` subclass passes through untouched, a narrow one is wrapped. 
 wrapper supplies what the schema determines:
 
 * ``to_view``: a deep copy of ``read_view`` (the caller may mutate it), checked against
-  the schema (a view the adapter itself gets wrong, such as a numpy int for an ``int``,
-  is a ``ValueError`` that says so, not a rejection of every candidate);
+  the schema's shape (a view the adapter itself gets wrong, such as a numpy int for an
+  ``int``, is a ``ValueError`` that says so, not a rejection of every candidate; a live
+  value beyond a declared bound is a state the spec's operators refuse, not an error);
 * ``from_view``: validate the candidate view, diff it against the state's
   (`diff_views`: bounds, types, lengths, read-only marks, identities, bookkeeping keys;
   each failure a `ViewError`, i.e. a `CandidateRejected` naming the path), return the
@@ -24,6 +25,7 @@ each narrow class carries exactly the capabilities that class defines, and no ot
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -34,11 +36,49 @@ from pifuzz_dsl.domain.diff import diff_views
 from pifuzz_dsl.domain.protocol import NarrowAdapter
 from pifuzz_dsl.domain.validation import ViewError, validate_view
 from pifuzz_dsl.engine.adapter import EnvAdapter, State, StepResult, View
+from pifuzz_dsl.schema import (
+    FieldType,
+    FloatType,
+    IntType,
+    ListType,
+    RecordType,
+    SetType,
+    StateSchema,
+)
 
 CAPABILITIES = ("rollout_batch", "solvable", "min_failure_probability", "search_winning_actions")
 """Optional methods of ``pifuzz_dsl.engine.adapter``'s protocols a narrow adapter may define."""
 
 _WRAPPERS: dict[type[NarrowAdapter], type[NarrowEnvAdapter]] = {}
+
+
+_SHAPES: dict[int, tuple[StateSchema, dict[str, FieldType]]] = {}
+
+
+def _unbounded(t: FieldType) -> FieldType:
+    if isinstance(t, IntType):
+        return t.model_copy(update={"lo": -(2**63), "hi": 2**63 - 1})
+    if isinstance(t, FloatType):
+        return t.model_copy(update={"lo": -math.inf, "hi": math.inf})
+    if isinstance(t, RecordType):
+        return t.model_copy(update={"fields": {k: _unbounded(f) for k, f in t.fields.items()}})
+    if isinstance(t, ListType | SetType):
+        return t.model_copy(update={"element": _unbounded(t.element)})
+    return t
+
+
+def _shape_of(schema: StateSchema) -> dict[str, FieldType]:
+    """``schema``'s variables with every numeric bound opened: what a *live* state's view
+    must fit. Bounds describe the states a spec reasons about, not every state the
+    simulation reaches (a LunarLander fired upwards flies above the observation space's
+    height); such a state is still a test state, and the compiled operators reject its
+    candidates as outside the spec. Types, lengths, capacities and finiteness stay: a
+    view that breaks those is the adapter's mistake."""
+    hit = _SHAPES.get(id(schema))
+    if hit is None or hit[0] is not schema:
+        hit = (schema, {k: _unbounded(t) for k, t in schema.variables.items()})
+        _SHAPES[id(schema)] = hit
+    return hit[1]
 
 
 class NarrowEnvAdapter(EnvAdapter):
@@ -116,7 +156,7 @@ class NarrowEnvAdapter(EnvAdapter):
     def to_view(self, state: State) -> View:
         view = self.inner.read_view(state)
         try:  # once per state: a candidate's view is checked against what this one says
-            validate_view(self.inner.schema, view)
+            validate_view(_shape_of(self.inner.schema), view)
         except ViewError as err:  # the adapter's own mistake, not a candidate's
             raise ValueError(
                 f"{type(self.inner).__qualname__}.read_view gives a view that breaks its own "

@@ -11,9 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pifuzz_dsl.domain import ViewError, as_env_adapter_class, wrap
+from pifuzz_dsl.domain import ViewError, as_env_adapter_class, validate_view, wrap
 from pifuzz_dsl.domain.snapshot import keyed_rng
 from pifuzz_dsl.domain.vector import default_state_vector, vector_length
+from pifuzz_dsl.domain.wrapper import _shape_of
 from pifuzz_dsl.engine.adapter import (
     BatchedRollouts,
     BoundedSearch,
@@ -23,7 +24,7 @@ from pifuzz_dsl.engine.adapter import (
 )
 from pifuzz_dsl.engine.loading import LoadError, instantiate_adapter
 from pifuzz_dsl.engine.rollout import single_rollout
-from tests.domain.view_gen import schemas, views
+from tests.domain.view_gen import mutations, schemas, views
 from tests.fixtures.domains.toy_narrow import SCHEMA, NoSchema, ToyNarrow, ToyNarrowSearch
 from tests.fixtures.toy_domain import ToyAdapter
 
@@ -167,3 +168,48 @@ def test_a_horizon_set_on_the_wrapper_is_the_simulators(init_seed: int, seed: in
     run = single_rollout(new, policy, state, seed)
     assert run == single_rollout(old, policy, state, seed)
     assert run.steps <= horizon
+
+
+class FlownOff(ToyNarrow):
+    """A live state beyond a declared bound (as a LunarLander fired upwards flies above
+    the observation space's height): the agent's cell past the road's end."""
+
+    def read_view(self, state):  # type: ignore[no-untyped-def]
+        view = super().read_view(state)
+        view["agent"]["cell"] = 10**6
+        return view
+
+
+def test_a_live_value_beyond_a_bound_is_a_view_not_an_error() -> None:
+    """Bounds say which states a spec reasons about; a state outside them is still a test
+    state (the operators refuse its candidates as outside the spec), so ``to_view`` gives
+    its view, while every candidate of it is rejected (counted, like a guard), never
+    realised."""
+    adapter = wrap(FlownOff())
+    state = adapter.random_init(np.random.default_rng(5))
+    view = adapter.to_view(state)
+    assert view["agent"]["cell"] == 10**6
+    view["obstacles"] = view["obstacles"][1:]
+    with pytest.raises(CandidateRejected, match=r"^agent\.cell: .*outside its bounds"):
+        adapter.from_view(state, view)
+
+
+@settings(max_examples=120, deadline=None)
+@given(st.data())
+def test_a_live_view_is_checked_for_its_shape_not_its_bounds(data: st.DataObject) -> None:
+    """On generated schemas: a view broken only by a value beyond a bound fits the shape
+    a live state must have; a view broken any other way (type, finiteness, a missing or
+    unknown key, a length, a capacity) does not."""
+    schema = data.draw(schemas())
+    view = data.draw(views(schema))
+    mutation = data.draw(mutations(schema, view))
+    if mutation.rule in ("readonly", "identity"):  # a diff's rules, not a view's
+        return
+    shape = _shape_of(schema)
+    if mutation.rule == "bound":
+        validate_view(shape, mutation.view)
+        with pytest.raises(ViewError):
+            validate_view(schema, mutation.view)
+    else:
+        with pytest.raises(ViewError):
+            validate_view(shape, mutation.view)
