@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)  # as `pifuzz fuzz` and `pifuzz bench` run the policy
 
-    domain = next(d for d in bench.DOMAINS if d.name == "lunar_lander")
+    domain = bench.domain("lunar_lander")
     compiled, adapter, policy = bench._load(domain, {})
     fuzzer = bench._fuzzer(compiled, adapter, policy, args.seed)
     bench._grow(fuzzer, args.states, 200 * args.states)

@@ -50,7 +50,7 @@ def judge_all(compiled: Any, adapter: Any, policy: Any, pool: list[Any], checks:
 
 
 def measure(name: str, states: int, seed: int) -> dict[str, Any]:
-    domain = next(d for d in bench.DOMAINS if d.name == name)
+    domain = bench.domain(name)
     compiled, adapter, policy = bench._load(domain, {})
     fuzzer = bench._fuzzer(compiled, adapter, policy, seed)
     bench._grow(fuzzer, states, 200 * states)

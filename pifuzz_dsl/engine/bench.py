@@ -405,13 +405,16 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
+def domain(name: str) -> Domain:
+    """The shipped spec ``specs/NAME.relax``, found in the working folder or the checkout
+    (the one-off scripts under ``bench/`` measure one spec by its name)."""
+    spec = _locate(f"specs/{name}.relax")
+    return Domain(name, spec if spec is not None else Path("specs") / f"{name}.relax")
+
+
 def domains_of(sizes: BenchSizes) -> list[Domain]:
     """The preset's specs, found in ``specs/`` of the working folder or the checkout."""
-    out = []
-    for name in sizes.domains:
-        spec = _locate(f"specs/{name}.relax")
-        out.append(Domain(name, spec if spec is not None else Path("specs") / f"{name}.relax"))
-    return out
+    return [domain(name) for name in sizes.domains]
 
 
 def plan(sizes: BenchSizes) -> list[str]:
