@@ -373,7 +373,7 @@ def test_recursion_in_the_checker_is_rlx106_at_the_operation(
     from pifuzz_dsl.compiler import compile as compile_module
 
     class Exhausted:
-        def __init__(self, *args: object) -> None:
+        def __init__(self, *args: object, **kwargs: object) -> None:
             pass
 
         def run(self) -> None:
