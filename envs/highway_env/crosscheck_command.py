@@ -1,5 +1,9 @@
 """`pifuzz crosscheck`: run the same action sequences in the own Highway and highway-env.
 
+A domain's own command: ``pyproject.toml`` registers ``register`` in the
+``pifuzz.commands`` entry point group, and ``pifuzz_dsl.cli.main`` adds whatever that
+group holds, so the CLI itself names no domain.
+
 N states (half random initial states, half states of a fuzzing pool or of random walks)
 are transcribed into highway-env scenes (``envs.highway_env.transcribe``); scripted
 sequences and the shipped policy's own action sequence run in both simulators and their
