@@ -21,6 +21,7 @@ compute the true P*_φ, its value is recorded beside the verdict.
 from __future__ import annotations
 
 import json
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
@@ -309,7 +310,7 @@ class OracleUnavailable(Exception):
 
 
 # -- the oracles: one class each, one registry ----------------------------------------------
-class Oracle:
+class Oracle(ABC):
     """One bug oracle: what it is called, how it judges a pool state, what its records
     hold, how replay re-checks them, how reports rank it, and how it relates to the other
     oracles (the §9.1 subset relations). Adding an oracle is one subclass and one line in
@@ -339,8 +340,9 @@ class Oracle:
     """Oracles whose flagged pool states include this one's (guaranteed by
     construction when both run on one ``StateEvaluation``; see the module's notes)."""
 
+    @abstractmethod
     def judge(self, ev: StateEvaluation) -> OracleResult:
-        raise NotImplementedError
+        """Judge one pool state: the verdict, the findings and what they cost."""
 
     @property
     def reports_relaxed(self) -> bool:
@@ -370,8 +372,8 @@ class Oracle:
         return {key: evidence[key] for key in self.outcome_fields
                 if evidence.get(key) is not None}
 
-    def recheck(self, v: Verifier, rec: BugRecord, ev: Any, state: State,
-                witness: State | None) -> None:
+    def recheck(self, v: Verifier, rec: BugRecord, ev: Any,  # noqa: B027 - none by default
+                state: State, witness: State | None) -> None:
         """The checks of this oracle's own condition, beyond the ones every record gets
         (provenance, the seed runs, the recomputed witness, the order): ``v`` is replay's
         verifier, whose building blocks recompute counts, tests and searches."""
