@@ -156,7 +156,9 @@ def test_a_lost_garbled_or_repeated_bug_line_gives_the_same_bugs_after_resume(
     (damaged / BUGS_FILE).write_text("".join(bug_lines))
     notes, _ = resume_toy(damaged)
     assert_same_as(whole, damaged)
-    assert any(note.startswith(f"{BUGS_FILE}: line ") for note in notes), notes  # said
+    # said: a damaged line by its number; a deleted last line leaves no line to name, so
+    # the count its pool record keeps says it (``pool state N has k bug records ...``)
+    assert any(note.startswith(f"{BUGS_FILE}: ") for note in notes), notes
 
 
 def test_the_repair_names_the_line_and_the_states(whole: Path,
