@@ -14,6 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from pifuzz_dsl import trust
+from pifuzz_dsl.compiler.settings import parse_setting_overrides
 from pifuzz_dsl.engine.builder import BuildError, CampaignRequest, build
 from pifuzz_dsl.engine.campaign import Progress
 from pifuzz_dsl.engine.executors import ExecutorError, import_ray
@@ -220,6 +221,17 @@ def fuzz(
             help="Significance level of mmbugsound, in (0, 1); overrides the spec's `alpha`.",
         ),
     ] = None,
+    set_setting: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="NAME=VALUE",
+            help="Replace one setting of the spec's `fuzz` block for this campaign, e.g. "
+            "--set pol_prob=0 --set div_thresh=0 (checked by the spec's own rules; the "
+            "campaign's spec.ir.json holds the settings it ran with, so --resume keeps "
+            "them). Repeatable; not with --resume.",
+        ),
+    ] = None,
 ) -> None:
     """Fuzz a policy: grow a pool of diverse test states and judge each with the oracles.
 
@@ -270,6 +282,12 @@ def fuzz(
             raise fail(str(err)) from None
     if alpha is not None and not 0.0 < alpha < 1.0:
         raise fail("--alpha must lie strictly between 0 and 1")
+    if set_setting and resume is not None:
+        raise fail("--set starts a campaign; a resumed one keeps the settings it ran with")
+    try:
+        overrides = parse_setting_overrides(set_setting or [])
+    except ValueError as err:
+        raise fail(str(err)) from None
     if resume is None and out is not None and (problem := _out_problem(out)) is not None:
         raise fail(problem)
     # The user's own grants for this run; a campaign's recorded allow-lists grant nothing.
@@ -289,6 +307,7 @@ def fuzz(
         preflight=not no_preflight, skip_checks=frozenset(skipped), trust_pickle=trust_pickle,
         adapter_prefixes=allowed, policy_prefixes=policy_allowed, executor=executor_name,
         workers=workers, address=address,
+        settings_overrides=overrides,
         options_extra={"record_duplicates": record_duplicates})
 
     def on_note(note: str) -> None:

@@ -192,3 +192,35 @@ def _bound(x: float) -> str:
     if x == float("inf"):
         return "∞"
     return f"{int(x):,}" if float(x).is_integer() else f"{x:g}"
+
+
+def parse_setting_overrides(pairs: list[str]) -> dict[str, object]:
+    """``NAME=VALUE`` strings from the command line (``pifuzz fuzz --set``), checked with
+    the rules a spec's `fuzz` block is checked with, so an override can never hold a value
+    the spec itself could not. A value is read as an integer, else a number, else a word
+    (``truncation=failure``); a ``ValueError`` names the pair and the rule it breaks."""
+    values: dict[str, object] = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        name, text = name.strip(), text.strip()
+        if not sep or not name or not text:
+            raise ValueError(f"--set {pair!r}: write NAME=VALUE, e.g. --set pol_prob=0")
+        if name in values:
+            raise ValueError(f"--set {name}: given twice")
+        value: object
+        try:
+            value = int(text)
+        except ValueError:
+            try:
+                value = float(text)
+            except ValueError:
+                value = text
+        rule = RULES.get(name)
+        if rule is not None and rule.kind != "int" and isinstance(value, int):
+            value = float(value)  # `--set pol_prob=0` means 0.0
+        try:
+            settings_from_values({name: value})
+        except SettingsError as err:
+            raise ValueError(f"--set {pair}: {err}") from None
+        values[name] = value
+    return values
