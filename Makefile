@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint clean differential
+.PHONY: setup demo test lint clean differential paper
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -31,6 +31,12 @@ test: $(STAMP)
 # The long differential run of the compiler's proofs (>= 100,000 random specs; long).
 differential: $(STAMP)
 	$(BIN)/python bench/bench_differential.py --examples 100000 --out build/differential
+
+# The paper's Figure 3 and Table 1 from repeated campaigns (about an hour on 2 cores;
+# PRESET=quick for a few minutes). Re-running reuses finished campaigns.
+PRESET ?= full
+paper: $(STAMP)
+	$(BIN)/python bench/reproduce_paper.py --preset $(PRESET) --out build/paper_$(PRESET)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
