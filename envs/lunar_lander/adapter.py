@@ -25,11 +25,13 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from Box2D.b2 import edgeShape
+from Box2D.b2 import edgeShape, fixtureDef
+from gymnasium.envs.box2d import lunar_lander as gym_lander
 from gymnasium.envs.box2d.lunar_lander import LunarLander
 from gymnasium.spaces import Discrete
 
 from envs.box2d_replay import Box2DReplay, KeepCheckedSwitch, TerrainRecipeJSON, bodies_trace
+from envs.lunar_lander.guards import raise_limit
 from envs.lunar_lander.schema import CHUNK_X, CHUNKS, HELIPAD_CHUNKS, SCHEMA, SMOOTH, H, W
 from envs.lunar_lander.search import LandingSearch
 from pifuzz_dsl.domain import Recipe, ViewDiff
@@ -99,6 +101,52 @@ class ReplayLander(LunarLander):
             self._rebuild_surface()
         return super().step(action)
 
+    def replay_physics(self, action: int) -> None:
+        """``step`` for a replayed prefix step whose outputs nobody reads: the same engine
+        impulses (the same dispersion draws, the same float operations in the same order
+        as gymnasium's ``step``) and the same world step, without the observation, the
+        reward and its shaping. A full ``step`` must follow before an observation or a
+        reward is read (the replay base makes the last prefix step a full one). Rendering
+        (particles) and wind take gymnasium's ``step``."""
+        if self.render_mode is not None or self.enable_wind or self._rebuild_pending:
+            self.step(action)
+            return
+        assert self.action_space.contains(action), f"{action!r} ({type(action)}) invalid "
+        g = gym_lander
+        lander = self.lander
+        tip = (math.sin(lander.angle), math.cos(lander.angle))
+        side = (-tip[1], tip[0])
+        dispersion = [self.np_random.uniform(-1.0, +1.0) / g.SCALE for _ in range(2)]
+        if action == 2:
+            m_power = 1.0
+            ox = (tip[0] * (g.MAIN_ENGINE_Y_LOCATION / g.SCALE + 2 * dispersion[0])
+                  + side[0] * dispersion[1])
+            oy = (-tip[1] * (g.MAIN_ENGINE_Y_LOCATION / g.SCALE + 2 * dispersion[0])
+                  - side[1] * dispersion[1])
+            impulse_pos = (lander.position[0] + ox, lander.position[1] + oy)
+            lander.ApplyLinearImpulse(
+                (-ox * g.MAIN_ENGINE_POWER * m_power, -oy * g.MAIN_ENGINE_POWER * m_power),
+                impulse_pos, True,
+            )
+        if action in (1, 3):
+            direction = action - 2
+            s_power = 1.0
+            ox = tip[0] * dispersion[0] + side[0] * (
+                3 * dispersion[1] + direction * g.SIDE_ENGINE_AWAY / g.SCALE
+            )
+            oy = -tip[1] * dispersion[0] - side[1] * (
+                3 * dispersion[1] + direction * g.SIDE_ENGINE_AWAY / g.SCALE
+            )
+            impulse_pos = (
+                lander.position[0] + ox - tip[0] * 17 / g.SCALE,
+                lander.position[1] + oy + tip[1] * g.SIDE_ENGINE_HEIGHT / g.SCALE,
+            )
+            lander.ApplyLinearImpulse(
+                (-ox * g.SIDE_ENGINE_POWER * s_power, -oy * g.SIDE_ENGINE_POWER * s_power),
+                impulse_pos, True,
+            )
+        self.world.Step(1.0 / g.FPS, 6 * 30, 2 * 30)
+
     def surface(self) -> list[float]:
         """The surface heights at the 11 chunks (the smoothed heights ``reset`` drew, or
         the rebuilt ones)."""
@@ -115,10 +163,14 @@ class ReplayLander(LunarLander):
         self.world.DestroyBody(self.moon)
         self.moon = self.world.CreateStaticBody(shapes=edgeShape(vertices=[(0, 0), (W, 0)]))
         self.sky_polys = []
+        # one fixture definition for all edges: what CreateEdgeFixture(vertices=..,
+        # density=0, friction=0.1) builds for each, without its keyword machinery
+        edge = fixtureDef(shape=edgeShape(vertices=[(0, 0), (1, 0)]), density=0, friction=0.1)
         for i in range(CHUNKS - 1):
             p1 = (CHUNK_X[i], heights[i])
             p2 = (CHUNK_X[i + 1], heights[i + 1])
-            self.moon.CreateEdgeFixture(vertices=[p1, p2], density=0, friction=0.1)
+            edge.shape.vertices = [p1, p2]
+            self.moon.CreateFixture(edge)
             self.sky_polys.append([p1, p2, (p2[0], H), (p1[0], H)])
         self.moon.color1 = (0.0, 0.0, 0.0)
         self.moon.color2 = (0.0, 0.0, 0.0)
@@ -155,6 +207,11 @@ class LunarLanderSimulator(Box2DReplay):
     def __init__(self) -> None:
         super().__init__()
         self._searcher: LandingSearch | None = None
+
+    def helpers(self) -> dict[str, Any]:
+        """``raise_limit(x)``: how high a raised surface may lie at ``x`` and still leave
+        the lander room to right itself and brake (``envs.lunar_lander.guards``)."""
+        return {"raise_limit": raise_limit}
 
     def configure(self, env: ReplayLander, layout: dict[str, Any] | None) -> None:
         env.surface_override = None if layout is None else layout["terrain"]

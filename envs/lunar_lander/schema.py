@@ -24,7 +24,15 @@ equal); ``helipad_y`` in a view may be left untouched or set to that value, anyt
 is rejected (the adapter's checks: the schema cannot say either).
 """
 
-from pifuzz_dsl.schema import BoolType, FloatType, ListType, RecordType, StateSchema
+from pifuzz_dsl.schema import (
+    BoolType,
+    FloatType,
+    HelperParam,
+    HelperSignature,
+    ListType,
+    RecordType,
+    StateSchema,
+)
 
 FPS = 50
 SCALE = 30.0
@@ -81,5 +89,17 @@ SCHEMA = StateSchema(
             length=CHUNKS,
         ),
         "helipad_y": FloatType(lo=0.0, hi=H / SMOOTH / 3),
+    },
+    helpers={
+        "raise_limit": HelperSignature(
+            name="raise_limit",
+            params=(HelperParam(name="x", type=FloatType(lo=0.0, hi=W)),),
+            returns=FloatType(lo=0.0, hi=H),
+            doc=(
+                "The highest the surface point at x may lie after a raise: within the "
+                "lander's reach while it rights itself and brakes, its height minus the "
+                "room that needs; elsewhere the world's height (envs/lunar_lander/guards.py)."
+            ),
+        ),
     },
 )
