@@ -126,6 +126,9 @@ class Box2DReplay(ReplayAdapter):
     terrain_points: ClassVar[int]
     """How many heights a recipe's terrain has."""
     start_is_editable = False
+    quiet_replay = True
+    """Both envs step their physics alone on replay (``replay_physics``); the trace reads
+    the bodies."""
 
     def make_env(self, layout: dict[str, Any] | None, render_mode: str | None) -> Any:
         return self.env_class(render_mode=render_mode)

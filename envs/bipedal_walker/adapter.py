@@ -27,6 +27,7 @@ from typing import Any
 
 import Box2D
 import numpy as np
+from gymnasium.envs.box2d import bipedal_walker as gym_walker
 from gymnasium.envs.box2d.bipedal_walker import BipedalWalker
 
 from envs.bipedal_walker.schema import FINISH_X, SCHEMA, TERRAIN_LENGTH
@@ -82,6 +83,23 @@ class ReplayWalker(BipedalWalker):
             self.terrain.append(body)
             self.terrain_poly.append(([*edge, (edge[1][0], 0), (edge[0][0], 0)], (102, 153, 76)))
         self.terrain.reverse()
+
+    def replay_physics(self, action: np.ndarray) -> None:
+        """``step`` for a replayed prefix step whose outputs nobody reads: the same motor
+        settings (the same float operations as gymnasium's ``step``) and the same world
+        step, without the ten lidar ray casts, the observation and the reward. Ray casts
+        only read the world. A full ``step`` must follow before an observation or a reward
+        is read (the replay base makes the last prefix step a full one)."""
+        if self.render_mode is not None:
+            self.step(action)
+            return
+        assert self.hull is not None
+        g = gym_walker
+        joints = self.joints
+        for j, speed in enumerate((g.SPEED_HIP, g.SPEED_KNEE, g.SPEED_HIP, g.SPEED_KNEE)):
+            joints[j].motorSpeed = float(speed * np.sign(action[j]))
+            joints[j].maxMotorTorque = float(g.MOTORS_TORQUE * np.clip(np.abs(action[j]), 0, 1))
+        self.world.Step(1.0 / g.FPS, 6 * 30, 2 * 30)
 
     def agent_bodies(self) -> tuple[Any, ...]:
         return (self.hull, *self.legs)

@@ -57,7 +57,7 @@ from pifuzz_dsl.engine.adapter import (
     StepResult,
     View,
 )
-from pifuzz_dsl.engine.rollout import to_jsonable_action
+from pifuzz_dsl.engine.rollout import RunStop, to_jsonable_action
 from pifuzz_dsl.schema import FieldType, FloatType, ListType, RecordType, SetType
 
 BATCH_WORKERS = 64
@@ -107,6 +107,10 @@ class RecipeJSON(BaseModel):
     edit: dict[str, Any] | None = None
     actions: list[Any] = Field(default_factory=list)
     reseeds: list[tuple[int, int]] = Field(default_factory=list)
+
+
+_QUIET = (None, 0.0, False, False)
+"""The outputs ``_record`` gets for a physics-only replayed step (``quiet_replay``)."""
 
 
 class _Diverged(Exception):
@@ -215,6 +219,13 @@ class ReplayAdapter(NarrowAdapter):
     """May an edit of a state without a prefix change what ``reset`` leaves (a start
     position)? False: the start is a result too (Box2D: the bodies after ``reset``'s own
     first world step), so step 0 is compared for every candidate."""
+
+    quiet_replay: ClassVar[bool] = False
+    """The (unwrapped) env has ``replay_physics(action)``, a step of its simulation alone
+    (no observation, reward or flags), and ``trace`` reads the env, not a step's outputs:
+    every replayed prefix step but the last is then such a step (the last is a full one,
+    so the observation, and any state the env keeps for its next reward, are as after a
+    full replay)."""
 
     keep_checked_simulators: bool = True
     """Roll a checked candidate out from the simulator its check left (see ``PARKED_LIMIT``)."""
@@ -363,9 +374,15 @@ class ReplayAdapter(NarrowAdapter):
         self._record(env, 0, (obs, 0.0, False, False), trace,
                      reference if state.actions or not self.start_is_editable else None)
         reseeds = dict(state.reseeds)
+        last = len(state.actions) - 1
+        physics = _unwrapped(env).replay_physics if self.quiet_replay else None
         for i, action in enumerate(state.actions):
             if i in reseeds:
                 self.reseed(env, reseeds[i])
+            if physics is not None and i < last:
+                physics(self.replay_action(action))
+                self._record(env, i + 1, _QUIET, trace, reference)
+                continue
             obs, reward, terminated, truncated, _ = env.step(self.replay_action(action))
             self._record(env, i + 1, (obs, reward, terminated, truncated), trace, reference)
         return np.array(self.observation(env, obs))
@@ -611,6 +628,82 @@ class ReplayAdapter(NarrowAdapter):
                     still.append(i)
             live = still
         return runs
+
+    def rollout_batch_until(self, states: list[Recipe], seeds: list[int], act: ActFn,
+                            stop: RunStop) -> list[Run | None]:
+        """``rollout_batch`` that leaves out the runs ``stop`` no longer wants (``None``).
+
+        Up to ``BATCH_WORKERS`` runs step side by side; a worker whose run ends, or is no
+        longer wanted, takes the next wanted pair at once, so the batch stays full while
+        the oracle drops candidates it has decided. Each run is still one worker's
+        ``set_state`` / ``set_seed`` / ``step`` from the pair's start, so it is the run
+        ``rollout_batch`` gives."""
+        if len(states) != len(seeds):
+            raise ValueError(f"{len(states)} states but {len(seeds)} seeds")
+        while len(self._workers) < min(len(states), BATCH_WORKERS):
+            self._workers.append(type(self)(**self._options))
+        out: list[Run | None] = [None] * len(states)
+        if self.max_steps < 1:  # nothing to step: every wanted run is an empty truncation
+            for i in range(len(states)):
+                if stop.wanted(i):
+                    out[i] = Run(outcome=Outcome.TRUNCATED, steps=0)
+                    stop.finished(i, out[i])  # type: ignore[arg-type]
+            return out
+        free = list(reversed(self._workers[: min(len(states), BATCH_WORKERS)]))
+        # a live run: its pair's index, its worker, the run so far, its discount
+        live: list[tuple[int, ReplayAdapter, Run, list[float]]] = []
+        pending = iter(range(len(states)))
+        exhausted = False
+        while True:
+            while free and not exhausted:
+                i = next(pending, None)
+                if i is None:
+                    exhausted = True
+                    break
+                if not stop.wanted(i):
+                    continue
+                worker = free.pop()
+                self._start_worker(worker, states[i], seeds[i])
+                live.append((i, worker, Run(outcome=Outcome.TRUNCATED, steps=0), [1.0]))
+            if not live:
+                return out
+            if self.batch_policy_calls:
+                actions = act(np.stack([w.observe() for _, w, _, _ in live]))
+            else:
+                actions = [act(w.observe()[None])[0] for _, w, _, _ in live]
+            still = []
+            for (i, worker, run, discount), action in zip(live, actions, strict=True):
+                result = worker.step(action)
+                run.actions.append(to_jsonable_action(action))
+                run.steps += 1
+                run.discounted_return += discount[0] * result.reward
+                discount[0] *= self.gamma
+                if result.outcome is not None or run.steps >= self.max_steps:
+                    if result.outcome is not None:
+                        run.outcome = result.outcome
+                    out[i] = run
+                    stop.finished(i, run)
+                    free.append(worker)
+                else:
+                    still.append((i, worker, run, discount))
+            live = []
+            for item in still:
+                if stop.wanted(item[0]):
+                    live.append(item)
+                else:
+                    free.append(item[1])
+
+    def _start_worker(self, worker: ReplayAdapter, state: Recipe, seed: int) -> None:
+        """Put ``worker`` at ``state`` under ``seed`` (from a parked simulator if there is
+        one), and take back the simulators it set aside."""
+        parked = self._parked.pop(state, None)
+        if parked is not None:
+            worker._parked[state] = parked  # its set_state starts from it
+        worker.set_state(state)
+        worker.set_seed(seed)
+        for key, pool in worker._spares.items():
+            while pool:
+                self._give(key, pool.pop())
 
     # -- the campaign store --------------------------------------------------------------
     def state_to_json(self, state: Recipe) -> dict[str, Any]:

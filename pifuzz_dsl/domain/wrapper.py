@@ -46,7 +46,8 @@ from pifuzz_dsl.schema import (
     StateSchema,
 )
 
-CAPABILITIES = ("rollout_batch", "solvable", "min_failure_probability", "search_winning_actions")
+CAPABILITIES = ("rollout_batch", "rollout_batch_until", "solvable", "min_failure_probability",
+                "search_winning_actions")
 """Optional methods of ``pifuzz_dsl.engine.adapter``'s protocols a narrow adapter may define."""
 
 _WRAPPERS: dict[type[NarrowAdapter], type[NarrowEnvAdapter]] = {}

@@ -68,6 +68,9 @@ class OracleSettings:
     """MMBugSound's significance level: its chance of reporting a state that is no bug."""
     confirm_seeds: int = 100
     """Fresh seeds, disjoint from ``phi_seeds``, on which MMBugSound tests its witness."""
+    early_stop: bool = True
+    """Leave out the runs that cannot change a verdict (``StateEvaluation.scan``'s
+    ``refute`` and ``pure_accept``); False runs every one (the path before, for benches)."""
     record_duplicates: bool = False
     """Report every MMSeedBugExt hit, also a candidate that realises a state an earlier
     candidate of the same pool state already realised (a duplicate record); False: such
@@ -157,6 +160,28 @@ class StateEvaluation:
         return self._confirm_seeds
 
     # -- runs ----------------------------------------------------------------------
+    def runs_until(self, requests: list[tuple[Any, State, int]], stop: _ScanStop
+                   ) -> list[Run | None]:
+        """``runs`` that leaves out the missing runs ``stop`` no longer wants (``None``);
+        known runs are told to ``stop`` first. Left-out runs are not memoised: an oracle
+        that asks for one later gets it computed then, the same run."""
+        out: list[Run | None] = [self._runs.get((key, seed)) for key, _, seed in requests]
+        for i, run in enumerate(out):
+            if run is not None:
+                stop.finished(i, run)
+        todo = [i for i, run in enumerate(out) if run is None]
+        if len({(requests[i][0], requests[i][2]) for i in todo}) != len(todo):
+            raise ValueError("runs_until needs distinct (key, seed) requests")
+        if todo:
+            computed = self.ctx.rollouts.run_until(
+                [requests[i][1] for i in todo], [requests[i][2] for i in todo],
+                _Positions(stop, todo),
+            )
+            for i, run in zip(todo, computed, strict=True):
+                if run is not None:
+                    out[i] = self._runs[(requests[i][0], requests[i][2])] = run
+        return out
+
     def runs(self, requests: list[tuple[Any, State, int]]) -> list[Run]:
         """Runs for (key, state, seed) triples; missing ones are computed in one batch."""
         missing: dict[tuple[Any, int], State] = {}
@@ -201,6 +226,8 @@ class StateEvaluation:
         *,
         stop_at_first: bool,
         distinct: bool = False,
+        refute: Callable[[list[Run]], bool] | None = None,
+        pure_accept: bool = False,
     ) -> tuple[list[tuple[int, Candidate, list[Run]]], int]:
         """Candidates (in order) whose runs under ``seeds`` satisfy ``accept``.
 
@@ -213,7 +240,16 @@ class StateEvaluation:
         ``distinct``: a candidate whose state equals an earlier candidate's (same JSON,
         ``first_of``) is not rolled out again: it takes the earlier one's runs, which are
         the runs it would get (a run is a function of state and seed), so the hits are the
-        same, at the cost of one JSON key per candidate instead of its rollouts."""
+        same, at the cost of one JSON key per candidate instead of its rollouts.
+
+        Early stopping (``refute``, ``pure_accept``; not with ``distinct``): ``refute(runs)``
+        says from some of a candidate's runs that ``accept`` cannot hold whatever its other
+        runs are, and those are left out; with ``pure_accept`` (``accept`` only reads the
+        runs) a search that stops at its first hit leaves out the candidates after the
+        earliest one already accepted. Every candidate the loop below reaches is either
+        complete or refuted, so the hits are the same, with fewer rollouts."""
+        early = (refute is not None or (pure_accept and stop_at_first)) and not distinct \
+            and self.ctx.settings.early_stop
         hits: list[tuple[int, Candidate, list[Run]]] = []
         chunk = max(1, self.ctx.settings.chunk)
         size = 1 if stop_at_first else chunk
@@ -227,11 +263,17 @@ class StateEvaluation:
             alias = self._distinct(direction, items) if distinct else {}
             requests = [((direction, alias.get(k, k)), c.state, seed)
                         for k, c in items for seed in seeds]
-            runs = self.runs(requests)
             n = len(seeds)
+            stop = _ScanStop([c for _, c in items], n, accept, refute,
+                             stop_at_first and pure_accept) if early else None
+            runs = self.runs_until(requests, stop) if stop else self.runs(requests)
             for j, (k, cand) in enumerate(items):
                 cand_runs = runs[j * n : (j + 1) * n]
-                if accept(cand, cand_runs):
+                if stop and any(r is None for r in cand_runs):
+                    if j in stop.refuted:
+                        continue  # accept cannot hold: some of its runs decided it
+                    raise RuntimeError(f"candidate {k}'s runs were left out before a hit")
+                if accept(cand, cand_runs):  # type: ignore[arg-type]
                     hits.append((k, cand, cand_runs))
                     if stop_at_first:
                         return hits, k + 1
@@ -255,6 +297,52 @@ class StateEvaluation:
             if first != k:
                 first_of[k] = first
         return first_of
+
+
+class _ScanStop:
+    """The runs a chunk of ``StateEvaluation.scan`` still needs (a ``RunStop`` over the
+    chunk's requests, ``n`` per candidate in candidate order): none of a refuted candidate
+    (``refute`` on its ended runs), none of a candidate after the earliest one accepted
+    on all its runs (``after_hit``: a search that stops at its first hit)."""
+
+    def __init__(self, cands: list[Candidate], n: int,
+                 accept: Callable[[Candidate, list[Run]], bool],
+                 refute: Callable[[list[Run]], bool] | None, after_hit: bool) -> None:
+        self.cands, self.n, self.accept, self.refute = cands, n, accept, refute
+        self.after_hit = after_hit
+        self.ended: list[dict[int, Run]] = [{} for _ in cands]
+        self.refuted: set[int] = set()
+        self.first_hit: int | None = None
+
+    def wanted(self, i: int) -> bool:
+        j = i // self.n
+        return j not in self.refuted and (self.first_hit is None or j < self.first_hit)
+
+    def finished(self, i: int, run: Run) -> None:
+        j = i // self.n
+        ended = self.ended[j]
+        ended[i % self.n] = run
+        if j in self.refuted:
+            return
+        if len(ended) < self.n:
+            if self.refute is not None and self.refute(list(ended.values())):
+                self.refuted.add(j)
+        elif self.after_hit and (self.first_hit is None or j < self.first_hit):
+            if self.accept(self.cands[j], [ended[m] for m in range(self.n)]):
+                self.first_hit = j
+
+
+class _Positions:
+    """A ``RunStop`` on a subset of a ``_ScanStop``'s requests (the missing ones)."""
+
+    def __init__(self, stop: _ScanStop, positions: list[int]) -> None:
+        self.stop, self.positions = stop, positions
+
+    def wanted(self, i: int) -> bool:
+        return self.stop.wanted(self.positions[i])
+
+    def finished(self, i: int, run: Run) -> None:
+        self.stop.finished(self.positions[i], run)
 
 
 def _plain_json(x: Any) -> Any:
@@ -479,7 +567,7 @@ class MMSeedBugBasic(Oracle):
         seed = ev.entry.seed
         hits, tried = ev.scan(
             ev.unrelaxed, "unrelax", [seed], lambda c, runs: not ev.failed(runs[0]),
-            stop_at_first=True,
+            stop_at_first=True, pure_accept=True,
         )
         if not hits:
             return OracleResult(False, candidates_tried=tried)
@@ -571,6 +659,9 @@ class MMBug(Oracle):
             ev.phi_seeds,
             lambda c, runs: sum(ev.failed(r) for r in runs) < fails_s,
             stop_at_first=True,
+            # as many failures as s: the candidate cannot fail less often, whatever the rest
+            refute=lambda runs: sum(ev.failed(r) for r in runs) >= fails_s,
+            pure_accept=True,
         )
         if not hits:
             return OracleResult(False, candidates_tried=tried)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -67,6 +67,30 @@ def run_failed(run: Run, truncation_counts_as: str) -> bool:
     return False
 
 
+class RunStop(Protocol):
+    """Which runs of a batch are still needed (``Rollouts.run_until``). An oracle that can
+    decide a candidate from some of its runs (MMBug: as many failures as the pool state
+    has, and the candidate can no longer fail less often) says so, and the candidate's
+    other runs are left out. Indices are positions in the batch."""
+
+    def wanted(self, i: int) -> bool:
+        """Is run ``i`` still needed (asked before it starts and after every step)?"""
+        ...
+
+    def finished(self, i: int, run: Run) -> None:
+        """Run ``i`` ended with ``run``."""
+        ...
+
+
+@runtime_checkable
+class StoppableRollouts(Protocol):
+    """Optional: ``rollout_batch`` that leaves out the runs ``stop`` no longer wants: the
+    runs it returns are the runs ``rollout_batch`` gives, and ``None`` for a run left out."""
+
+    def rollout_batch_until(self, states: list[State], seeds: list[int], act: ActFn,
+                            stop: RunStop) -> list[Run | None]: ...
+
+
 @dataclass
 class RolloutStats:
     rollouts: int = 0
@@ -119,3 +143,35 @@ class Rollouts:
         self.stats.rollouts += len(runs)
         self.stats.steps += sum(run.steps for run in runs)
         return runs
+
+    def run_until(self, states: Sequence[State], seeds: Sequence[int], stop: RunStop
+                  ) -> list[Run | None]:
+        """``run_many`` that leaves out the runs ``stop`` no longer wants (``None`` in their
+        place). Every run it returns is the run ``run_many`` gives for its pair; which runs
+        are left out depends only on the runs that ended before, so it is the same in
+        every process. An adapter without ``rollout_batch_until`` runs the batch whole."""
+        if len(states) != len(seeds):
+            raise ValueError("states and seeds differ in length")
+        out: list[Run | None] = [None] * len(states)
+        if self.batched and len(states) > 1 and isinstance(self.adapter, StoppableRollouts):
+            with deadline(self._limit()):
+                out = self.adapter.rollout_batch_until(list(states), list(seeds), self.act, stop)
+        elif self.batched and len(states) > 1:
+            todo = [i for i in range(len(states)) if stop.wanted(i)]
+            runs = self.run_many([states[i] for i in todo], [seeds[i] for i in todo])
+            for i, run in zip(todo, runs, strict=True):
+                out[i] = run
+                stop.finished(i, run)
+            return out  # run_many counted them
+        else:
+            for i, (s, r) in enumerate(zip(states, seeds, strict=True)):
+                if not stop.wanted(i):
+                    continue
+                with deadline(self._limit()):
+                    run = single_rollout(self.adapter, self.act, s, r)
+                out[i] = run
+                stop.finished(i, run)
+        done = [run for run in out if run is not None]
+        self.stats.rollouts += len(done)
+        self.stats.steps += sum(run.steps for run in done)
+        return out
