@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.highway import search
+from envs.highway.batched import run_batch
 from envs.highway.dynamics import (
     DEFAULT_MAX_STEPS,
     EMPTY,
@@ -40,15 +41,13 @@ from envs.highway.dynamics import (
     REWARD_SUCCESS,
     TRAFFIC_ENTRY,
     HighwayState,
-    StateBatch,
     StepOutcome,
     check_traffic,
     normalize_seed,
     random_initial_state,
-    step_batch,
     step_scalar,
 )
-from envs.highway.observation import AHEAD, BEHIND, OBS_SIZE, observe, observe_batch
+from envs.highway.observation import AHEAD, BEHIND, OBS_SIZE, observe
 from envs.highway.render import render_state
 from envs.highway.schema import MAX_CARS, N_LANES, SCHEMA
 from envs.highway.serialize import state_from_json, state_to_json
@@ -241,39 +240,17 @@ class HighwaySimulator(SnapshotAdapter):
 
     def rollout_batch(self, states: list[HighwayState], seeds: list[int], act: ActFn) -> list[Run]:
         """All runs at once: one ``act`` call per step for the live runs, finished runs
-        dropped. Returns exactly what ``rollout`` returns for each (state, seed)."""
+        dropped (``envs.highway.batched``, the numpy kernel). Returns exactly what
+        ``rollout`` returns for each (state, seed)."""
         if len(states) != len(seeds):
             raise ValueError(f"{len(states)} states but {len(seeds)} seeds")
         if not states:
             return []
-        n = len(states)
-        batch = StateBatch.from_states(list(states))
         seed_arr = np.array([normalize_seed(s) for s in seeds], dtype=np.uint64)
-        live = np.arange(n)
-        taken: list[np.ndarray] = []  # per step: every run's action (-1 once it ended)
-        end_step = np.zeros(n, dtype=np.int64)
-        end_code = np.full(n, int(StepOutcome.RUNNING), dtype=np.int64)  # RUNNING: truncated
-        steps = 0
-        while live.size:
-            obs = observe_batch(batch)
-            actions = np.asarray(act(obs)).reshape(-1).astype(np.int64)
-            if actions.shape[0] != live.size:
-                raise ValueError(f"act returned {actions.shape[0]} actions for {live.size} runs")
-            batch, codes = step_batch(batch, actions, seed_arr[live], self.traffic)
-            steps += 1
-            column = np.full(n, -1, dtype=np.int64)
-            column[live] = actions
-            taken.append(column)
-            ended = (codes != StepOutcome.RUNNING) | (steps >= self.max_steps)
-            end_step[live[ended]] = steps
-            end_code[live[ended]] = codes[ended]
-            keep = ~ended
-            batch = batch.take(np.nonzero(keep)[0])
-            live = live[keep]
-        history = np.stack(taken, axis=1).tolist()  # per run: its actions, then -1s
+        histories, ends, codes = run_batch(states, seed_arr, act, self.max_steps, self.traffic)
         runs = []
-        for actions_i, k, code in zip(history, end_step.tolist(), end_code.tolist(), strict=True):
-            run = Run(outcome=_OUTCOME_BY_CODE[code], steps=k, actions=actions_i[:k])
+        for actions_i, k, code in zip(histories, ends, codes, strict=True):
+            run = Run(outcome=_OUTCOME_BY_CODE[code], steps=k, actions=actions_i)
             if code != StepOutcome.RUNNING:
                 run.discounted_return += GAMMA ** (k - 1) * _REWARD_BY_CODE[code]
             runs.append(run)

@@ -5,8 +5,6 @@ contract suite, tests/engine/test_adapter_contract.py."""
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
 
@@ -163,7 +161,8 @@ def test_outcomes_are_distinct() -> None:
 
 @pytest.mark.parametrize("max_steps", [50, 7])
 def test_rollout_batch_calls_the_policy_once_per_step_for_the_live_runs(max_steps: int) -> None:
-    """(That its runs are the one-at-a-time runs is the contract suite's.)"""
+    """(That its runs are the one-at-a-time runs is the contract suite's.) The policy sees
+    each distinct observation of a step once (tests/envs/test_highway_batched.py)."""
     ad = HighwayAdapter(max_steps=max_steps)
     states = walked_states(150, seed=4) + [load(n) for n in fixture_names()]
     seeds = [int(x) for x in np.random.default_rng(9).integers(0, 2**63, size=len(states))]
@@ -175,8 +174,11 @@ def test_rollout_batch_calls_the_policy_once_per_step_for_the_live_runs(max_step
         return policy(obs)
 
     batched = ad.rollout_batch(states, seeds, act)
-    assert len(calls) <= max_steps and calls[0] == len(states)
-    assert all(a >= b for a, b in itertools.pairwise(calls))  # finished runs dropped
+    distinct = len(np.unique(np.stack([observe(s) for s in states]), axis=0))
+    assert len(calls) <= max_steps and calls[0] == distinct
+    assert len(calls) == max(r.steps for r in batched)
+    live = [sum(r.steps > k for r in batched) for k in range(len(calls))]
+    assert all(c <= n for c, n in zip(calls, live, strict=True))  # finished runs dropped
     kinds = {r.outcome for r in batched}
     if max_steps == 50:
         assert kinds == {Outcome.FAILURE, Outcome.SUCCESS}
