@@ -1,9 +1,20 @@
 """The campaign folder: append-only JSONL files that lose nothing already found.
 
-Every record is written as one line, flushed and fsynced as soon as it exists, so a
-killed campaign keeps every pool state and bug it reported. A kill in the middle of a
-write leaves a partial last line; readers detect it (no trailing newline or invalid
-JSON) and drop it. ``campaign.json`` and ``summary.json`` are replaced atomically.
+Every record is written as one line and flushed to the operating system as soon as it
+exists, so a killed campaign (Ctrl-C, SIGKILL, a crash of pifuzz) keeps every pool state
+and bug it reported: the kernel holds the bytes whatever happens to the process. Only
+``fsync``, which makes them survive a crash of the operating system or a power cut, is
+grouped (``GroupCommit``): pool and error records are fsynced at most every
+``commit_window_s`` (50 ms by default), while a bug is fsynced, with every record before
+it, before the campaign reports it: at the pool record that ends its state's judgement
+(bug records come first), and in ``commit``, ``write_summary`` and ``close``, which every
+stop path (the end, a signal, an error) goes through. What an OS crash can lose is thus
+the pool and error records of one window and no reported bug, and ``--resume`` re-finds
+and re-judges lost pool states (the fuzzer is deterministic), so the same bugs come
+back. ``commit_window_s=0`` fsyncs every record, as pifuzz did before. A kill in the
+middle of a write leaves a partial last line; readers detect it (no trailing newline or
+invalid JSON) and drop it. ``campaign.json`` and ``summary.json`` are replaced
+atomically.
 
 One writer at a time: ``fuzz`` and ``fuzz --resume`` hold an exclusive ``flock`` on
 ``campaign.lock`` (which holds the holder's pid) for as long as they write; a second
@@ -33,8 +44,9 @@ import fcntl
 import json
 import math
 import os
+import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -54,6 +66,10 @@ MAX_JSON_FILE_BYTES = 16 * 1024 * 1024
 """``campaign.json`` or ``summary.json`` larger than this is refused (they are KiB)."""
 MAX_RECORD_BYTES = 64 * 1024 * 1024
 """One line of a JSONL file longer than this is refused (records are KiB to a few MiB)."""
+DEFAULT_COMMIT_WINDOW_S = 0.05
+"""Pool and error records are fsynced at most this often (bug records before they are
+reported). One fsync costs ~6 ms on this machine's disk, about a tenth of judging a
+Highway state, so fsyncing every record was ~10 % of a campaign; see ``GroupCommit``."""
 
 
 class StoreError(Exception):
@@ -296,29 +312,124 @@ def live_writer(root: Path) -> int | None:
 
 
 class JsonlWriter:
-    def __init__(self, path: Path) -> None:
+    """One append-only JSONL file. ``append`` writes a line and flushes it to the OS (a
+    killed process loses nothing); ``sync`` fsyncs what was appended since the last
+    ``sync`` (an OS crash loses nothing synced). ``sync_each`` fsyncs every line, the
+    behaviour of a writer nobody groups commits for."""
+
+    def __init__(self, path: Path, sync_each: bool = True,
+                 fsync: Callable[[int], None] = os.fsync) -> None:
         self.path = path
+        self.sync_each = sync_each
+        self._fsync = fsync
         self._fh: TextIO = path.open("a", encoding="utf-8")
+        self.written = 0
+        """Lines appended through this writer."""
+        self.synced = 0
+        """Of those, lines known to be fsynced."""
+        self.fsyncs = 0
+        self.fsync_seconds = 0.0
+
+    @property
+    def dirty(self) -> bool:
+        return self.synced < self.written
 
     def append(self, record: dict[str, Any]) -> None:
         self._fh.write(json.dumps(record, sort_keys=True, separators=(",", ":")) + "\n")
         self._fh.flush()
-        os.fsync(self._fh.fileno())
+        self.written += 1
+        if self.sync_each:
+            self.sync()
+
+    def sync(self) -> None:
+        """fsync the lines appended since the last sync (none: no system call)."""
+        if not self.dirty:
+            return
+        started = time.perf_counter()
+        self._fsync(self._fh.fileno())
+        self.fsync_seconds += time.perf_counter() - started
+        self.fsyncs += 1
+        self.synced = self.written
 
     def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            self.sync()
         self._fh.close()
 
 
+class GroupCommit:
+    """When the store fsyncs: the pure rule, kept apart from files so it can be tested on
+    a fake clock.
+
+    ``due()``: a record written now triggers a commit when at least ``window_s`` passed
+    since the last one; so the window alone commits at most once per window, and the
+    records not yet fsynced were all written within one window after the last commit
+    (one record, if states take longer than a window to judge: nothing is written in
+    between to trigger a commit, and a timer thread would have to share the files with
+    the signal handlers). A bug record is never left to the window: the store commits
+    before the bug is reported."""
+
+    def __init__(self, window_s: float = DEFAULT_COMMIT_WINDOW_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not (isinstance(window_s, (int, float)) and math.isfinite(window_s)
+                and window_s >= 0):
+            raise ValueError(f"commit window must be a finite number of seconds >= 0, "
+                             f"not {window_s!r}")
+        self.window_s = float(window_s)
+        self.clock = clock
+        self.last = -math.inf
+        self.commits = 0
+
+    def due(self) -> bool:
+        return self.window_s == 0 or self.clock() - self.last >= self.window_s
+
+    def committed(self) -> None:
+        self.last = self.clock()
+        self.commits += 1
+
+
 class CampaignStore:
-    def __init__(self, root: Path, lock: CampaignLock | None = None) -> None:
+    """A campaign folder open for appending: the writer's lock, the three JSONL files and
+    their group commit (see the module's notes). ``commit_window_s`` bounds how long pool
+    and error records may wait for their fsync; ``clock`` and ``fsync`` are there for
+    tests and the bench."""
+
+    def __init__(self, root: Path, lock: CampaignLock | None = None, *,
+                 commit_window_s: float = DEFAULT_COMMIT_WINDOW_S,
+                 clock: Callable[[], float] = time.monotonic,
+                 fsync: Callable[[int], None] = os.fsync) -> None:
         self.root = root
         self.lock = lock
         self.pool: JsonlWriter | None = None
         self.bugs: JsonlWriter | None = None
         self.errors: JsonlWriter | None = None
+        self.group = GroupCommit(commit_window_s, clock)
+        self._fsync = fsync
+
+    def _open_writers(self) -> None:
+        for name, attr in ((POOL_FILE, "pool"), (BUGS_FILE, "bugs"), (ERRORS_FILE, "errors")):
+            setattr(self, attr, JsonlWriter(self.root / name, sync_each=False,
+                                            fsync=self._fsync))
+
+    @property
+    def fsyncs(self) -> int:
+        """fsync calls on the JSONL files so far."""
+        return sum(w.fsyncs for w in self._writers())
+
+    @property
+    def fsync_seconds(self) -> float:
+        """Seconds spent in those fsync calls."""
+        return sum(w.fsync_seconds for w in self._writers())
+
+    def _writers(self) -> list[JsonlWriter]:
+        return [w for w in (self.errors, self.bugs, self.pool) if w is not None]
 
     @classmethod
-    def create(cls, root: Path, campaign: dict[str, Any], ir: dict[str, Any]) -> CampaignStore:
+    def create(cls, root: Path, campaign: dict[str, Any], ir: dict[str, Any], *,
+               commit_window_s: float = DEFAULT_COMMIT_WINDOW_S,
+               clock: Callable[[], float] = time.monotonic,
+               fsync: Callable[[int], None] = os.fsync) -> CampaignStore:
         """A new campaign folder holding ``campaign`` (``campaign.json``, checked against
         ``records.CampaignMeta`` before anything is written) and the IR copy."""
         root = Path(root)
@@ -342,20 +453,21 @@ class CampaignStore:
             from pifuzz_dsl.engine.records import parse_campaign_meta
 
             parse_campaign_meta(campaign, root / CAMPAIGN_FILE)  # what readers will check
-            store = cls(root, lock)
+            store = cls(root, lock, commit_window_s=commit_window_s, clock=clock, fsync=fsync)
             write_json_atomic(root / IR_FILE, ir)
             write_json_atomic(root / CAMPAIGN_FILE, campaign)
         except BaseException:
             lock.release()
             raise
-        store.pool = JsonlWriter(root / POOL_FILE)
-        store.bugs = JsonlWriter(root / BUGS_FILE)
-        store.errors = JsonlWriter(root / ERRORS_FILE)
+        store._open_writers()
         return store
 
     @classmethod
     def reopen(
-        cls, root: Path, lock: CampaignLock | None = None
+        cls, root: Path, lock: CampaignLock | None = None, *,
+        commit_window_s: float = DEFAULT_COMMIT_WINDOW_S,
+        clock: Callable[[], float] = time.monotonic,
+        fsync: Callable[[int], None] = os.fsync,
     ) -> tuple[CampaignStore, dict[str, Any]]:
         """Repair a stopped or killed campaign's folder and open it for appending.
 
@@ -378,35 +490,59 @@ class CampaignStore:
             if own:
                 lock.release()
             raise
-        store = cls(root, lock)
-        store.pool = JsonlWriter(root / POOL_FILE)
-        store.bugs = JsonlWriter(root / BUGS_FILE)
-        store.errors = JsonlWriter(root / ERRORS_FILE)
+        store = cls(root, lock, commit_window_s=commit_window_s, clock=clock, fsync=fsync)
+        store._open_writers()
         return store, {"pool": plan.pool, "rejudge": plan.rejudge, "bugs": plan.bugs,
                        "errors": plan.errors, "notes": plan.notes}
 
     def add_pool_state(self, record: dict[str, Any]) -> None:
-        assert self.pool is not None
+        """Append a pool record. It ends its state's judgement, whose bug records came
+        before it: if any bug record waits for its fsync, everything is committed now,
+        before the campaign reports the bug; else only when the window is due."""
+        assert self.pool is not None and self.bugs is not None
         self.pool.append(record)
+        if self.bugs.dirty or self.group.due():
+            self.commit()
 
     def add_bug(self, record: dict[str, Any]) -> None:
+        """Append a bug record; it is fsynced with its state's pool record at the latest
+        (or by ``commit``), before the bug is reported."""
         assert self.bugs is not None
         self.bugs.append(record)
+        if self.group.due():
+            self.commit()
 
     def add_error(self, record: dict[str, Any]) -> None:
         assert self.errors is not None
         self.errors.append(record)
+        if self.group.due():
+            self.commit()
+
+    def commit(self) -> None:
+        """fsync every record appended so far (errors, bugs, then pool). The kernel may
+        write any of them back earlier on its own; whatever order an OS crash leaves
+        them in, ``--resume`` repairs (a pool state with fewer bug records than it counts
+        is judged again)."""
+        for writer in self._writers():
+            writer.sync()
+        self.group.committed()
 
     def write_summary(self, summary: dict[str, Any]) -> None:
         from pifuzz_dsl.engine.records import parse_summary
 
         parse_summary(summary, self.root / SUMMARY_FILE)  # what readers will check
+        self.commit()  # the summary counts records: they are durable first
         write_json_atomic(self.root / SUMMARY_FILE, summary)
 
     def close(self) -> None:
-        for writer in (self.pool, self.bugs, self.errors):
-            if writer is not None:
-                writer.close()
+        """Commit and close the files, release the lock (every stop path ends here)."""
+        try:
+            if any(w.dirty for w in self._writers()):
+                self.commit()
+        finally:
+            for writer in (self.pool, self.bugs, self.errors):
+                if writer is not None:
+                    writer.close()
         if self.lock is not None:
             self.lock.release()
             self.lock = None
