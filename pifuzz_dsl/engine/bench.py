@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from pifuzz_dsl.engine.bench_box2d import bench_box2d, count_box2d_steps
 from pifuzz_dsl.engine.diversity import BruteForceIndex, NearestNeighbourIndex
 
 BENCH_ORACLES = ("mmseedbugbasic", "mmseedbugext", "mmbug")
@@ -77,6 +78,8 @@ class BenchSizes:
     domains: tuple[str, ...] = ()
     """The specs measured, in order; the first is also the fuzzer section's."""
     executors: tuple[str, ...] = ("serial", "process", "ray")
+    box2d: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """The Box2D section's specs: pool, overrides, oracles, paths (``bench_box2d``)."""
 
 
 class BenchError(Exception):
@@ -106,6 +109,7 @@ def load_presets(path: Path | None = None) -> dict[str, BenchSizes]:
                 workers=int(p.get("workers", 2)),
                 domains=tuple(specs),
                 executors=tuple(p.get("executors", ("serial", "process", "ray"))),
+                box2d={k: dict(v) for k, v in p.get("box2d", {}).items()},
             )
         return out
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
@@ -412,6 +416,10 @@ def domain(name: str) -> Domain:
     return Domain(name, spec if spec is not None else Path("specs") / f"{name}.relax")
 
 
+domain_of_name = domain
+"""``domain`` under a name ``run_bench``'s loop variable does not hide."""
+
+
 def domains_of(sizes: BenchSizes) -> list[Domain]:
     """The preset's specs, found in ``specs/`` of the working folder or the checkout."""
     return [domain(name) for name in sizes.domains]
@@ -420,7 +428,8 @@ def domains_of(sizes: BenchSizes) -> list[Domain]:
 def plan(sizes: BenchSizes) -> list[str]:
     """The sections to run, in order (specs that are missing, or whose policy is, are
     left out and reported under ``skipped``)."""
-    return [*sizes.domains, "fuzzer", "executors"]
+    return [*sizes.domains, "fuzzer", "executors",
+            *(["box2d"] if sizes.box2d else [])]
 
 
 def count_steps(sizes: BenchSizes) -> int:
@@ -428,7 +437,7 @@ def count_steps(sizes: BenchSizes) -> int:
     executor_domains = [d for d in sizes.domains if d in sizes.executor_pools]
     return (
         len(sizes.domains) * 2 * len(BENCH_ORACLES) + 1 + 4
-        + len(executor_domains) * len(sizes.executors)
+        + len(executor_domains) * len(sizes.executors) + count_box2d_steps(sizes)
     )
 
 
@@ -464,6 +473,9 @@ def run_bench(sizes: BenchSizes, seed: int = 0, step: Step | None = None,
     for domain in measured:
         if domain.name in sizes.executor_pools:
             bench_executors(domain, sizes, seed, result, step)
+    box2d = [d for d in map(domain_of_name, sizes.box2d) if d.spec.is_file()]
+    if box2d:
+        bench_box2d(box2d, sizes, seed, result, step)
     info["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     usage = resource.getrusage(resource.RUSAGE_SELF)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -34,6 +34,9 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
         "fuzzer.div0_over_spec_thresh",
         "executor.highway.process2_over_serial",
         "executor.highway.process2_over_serial_warm",
+        "box2d.lunar_lander.mmbug.new_over_all_runs",
+        "box2d.lunar_lander.mmbug.new_over_full_replay",
+        "box2d.lunar_lander.mmbug.batched_over_plain",
     }
     assert expected <= set(ratios)
     for name, value in ratios.items():
@@ -44,6 +47,9 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
         assert entry["verdicts_agree"]
         assert entry["batched_rollouts"] == entry["plain_rollouts"]
     assert highway["overrides"] == {"oracle_budget": 10, "phi_seeds": 3}
+    box2d = data["raw"]["box2d"]["lunar_lander"]["oracles"]["mmbug"]
+    assert all(box2d[p]["same_findings_as_new"] for p in ("all_runs", "full_replay", "plain"))
+    assert box2d["all_runs"]["rollouts"] >= box2d["new"]["rollouts"] > 0
     fuzzer = data["raw"]["fuzzer"]["runs"]
     assert fuzzer["div0.kdtree"]["same_pool_as_scan"]
     executors = data["raw"]["executors"]["highway"]
