@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from pifuzz_dsl.engine.bench_box2d import bench_box2d, count_box2d_steps
+from pifuzz_dsl.engine.bench_pool import bench_pool, pool_steps
 from pifuzz_dsl.engine.diversity import BruteForceIndex, NearestNeighbourIndex
 
 BENCH_ORACLES = ("mmseedbugbasic", "mmseedbugext", "mmbug")
@@ -80,6 +81,10 @@ class BenchSizes:
     executors: tuple[str, ...] = ("serial", "process", "ray")
     box2d: dict[str, dict[str, Any]] = field(default_factory=dict)
     """The Box2D section's specs: pool, overrides, oracles, paths (``bench_box2d``)."""
+    pool_growth: int = 0
+    """Pool size the pool section grows to at DIV_THRESH 0 (0: no pool section)."""
+    pool_rss_breakdown: bool = False
+    """The pool section also measures RSS by import step in a fresh interpreter."""
 
 
 class BenchError(Exception):
@@ -110,6 +115,8 @@ def load_presets(path: Path | None = None) -> dict[str, BenchSizes]:
                 domains=tuple(specs),
                 executors=tuple(p.get("executors", ("serial", "process", "ray"))),
                 box2d={k: dict(v) for k, v in p.get("box2d", {}).items()},
+                pool_growth=int(p.get("pool_growth", 0)),
+                pool_rss_breakdown=bool(p.get("pool_rss_breakdown", False)),
             )
         return out
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
@@ -428,7 +435,7 @@ def domains_of(sizes: BenchSizes) -> list[Domain]:
 def plan(sizes: BenchSizes) -> list[str]:
     """The sections to run, in order (specs that are missing, or whose policy is, are
     left out and reported under ``skipped``)."""
-    return [*sizes.domains, "fuzzer", "executors",
+    return [*sizes.domains, "fuzzer", *(["pool"] if sizes.pool_growth else []), "executors",
             *(["box2d"] if sizes.box2d else [])]
 
 
@@ -438,6 +445,7 @@ def count_steps(sizes: BenchSizes) -> int:
     return (
         len(sizes.domains) * 2 * len(BENCH_ORACLES) + 1 + 4
         + len(executor_domains) * len(sizes.executors) + count_box2d_steps(sizes)
+        + (pool_steps(sizes.pool_growth, sizes.pool_rss_breakdown) if sizes.pool_growth else 0)
     )
 
 
@@ -470,6 +478,8 @@ def run_bench(sizes: BenchSizes, seed: int = 0, step: Step | None = None,
         measured.append(domain)
     if measured:
         bench_fuzzer(measured[0], sizes, seed, result, step)
+        if sizes.pool_growth:
+            bench_pool(measured[0], sizes, seed, result, step)
     for domain in measured:
         if domain.name in sizes.executor_pools:
             bench_executors(domain, sizes, seed, result, step)

@@ -100,6 +100,10 @@ class CampaignOptions:
     """Write a bug record for every MMSeedBugExt candidate that realises an already judged
     state (a duplicate); False counts them in the summary instead (``--record-duplicates``
     turns it on; a resumed campaign keeps what it started with)."""
+    diversity: str = "adaptive"
+    """The diversity rule (``engine.diversity``): ``adaptive`` shrinks DIV_THRESH as the
+    pool fills; ``fixed`` keeps it (a resumed campaign keeps the rule it was recorded
+    with; folders from before the rule are ``fixed``)."""
 
 
 def available_oracles(adapter: EnvAdapter) -> list[str]:
@@ -208,7 +212,8 @@ class Campaign:
         self.fuzzer = Fuzzer(
             self.adapter,
             self.policy,
-            FuzzSettings(s.inc_prob, s.pol_prob, s.div_thresh, s.walk_length),
+            FuzzSettings(s.inc_prob, s.pol_prob, s.div_thresh, s.walk_length,
+                         self.options.diversity),
             self.options.master_seed,
         )
         self.context = build_oracle_context(self.compiled, self.adapter, self.policy, self.options)
@@ -587,5 +592,6 @@ def campaign_metadata(
             "dedup_tolerance": options.dedup_tolerance,
             "alpha": options.alpha,
             "record_duplicates": options.record_duplicates,
+            "diversity": options.diversity,
         },
     }

@@ -15,7 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from pifuzz_dsl.engine.adapter import EnvAdapter, State
-from pifuzz_dsl.engine.diversity import NearestNeighbourIndex
+from pifuzz_dsl.engine.diversity import AdaptiveThreshold, NearestNeighbourIndex
 from pifuzz_dsl.engine.rollout import sample_action
 from pifuzz_dsl.engine.seeds import derive_seed, generator
 
@@ -29,11 +29,18 @@ class FuzzSettings:
     inc_prob: float
     pol_prob: float
     div_thresh: float
+    """The starting threshold of the diversity rule (the spec's DIV_THRESH)."""
     walk_length: int
+    diversity: str = "adaptive"
+    """``adaptive`` (the threshold shrinks as the pool fills, ``diversity.AdaptiveThreshold``)
+    or ``fixed`` (DIV_THRESH throughout, as campaigns recorded before the rule existed)."""
 
 
-@dataclass
+@dataclass(slots=True)
 class PoolEntry:
+    """One pool state. Slots: a long campaign holds 10⁵ of these, and an instance
+    ``__dict__`` would cost more than the state itself."""
+
     index: int
     state: State
     vector: np.ndarray
@@ -74,12 +81,15 @@ class Fuzzer:
         self.pool: list[PoolEntry] = []
         self.stats = FuzzStats()
         self._index: NearestNeighbourIndex | None = None
+        self.threshold = AdaptiveThreshold(float(settings.div_thresh), settings.diversity)
+        """The diversity rule's state: the threshold in force and its block's count."""
 
     # -- Algorithm 2 -----------------------------------------------------------------
     def trial(self) -> PoolEntry | None:
         """One loop iteration; returns the new pool entry, or None if nothing was added."""
         number = self.stats.trials
         self.stats.trials += 1
+        self.threshold.advance_to(number)
         rng = generator(self.master_seed, "fuzz-trial", number)
         if not self.pool:
             # Line 3: the pool starts with a random initial state.
@@ -124,10 +134,14 @@ class Fuzzer:
     def _consider(
         self, state: State, origin: str, walk: str, actions: list[Any], number: int
     ) -> PoolEntry | None:
-        vector = np.asarray(self.adapter.state_vector(state), dtype=np.float64).ravel()
+        vector = np.asarray(self.adapter.state_vector(state), dtype=np.float64)
+        if vector.ndim != 1 or vector.base is not None:
+            # One array object that owns its numbers: a view (ravel, a slice) would keep a
+            # second object, and maybe a larger base array, alive per pool state.
+            vector = vector.reshape(-1).copy()
         if self._index is None:
             self._index = NearestNeighbourIndex(vector.size)
-        if self._index.min_distance(vector) <= self.settings.div_thresh:
+        if self._index.within(vector, self.threshold.value):
             self.stats.too_close += 1
             return None
         index = len(self.pool)
@@ -144,11 +158,13 @@ class Fuzzer:
         )
         self._index.add(vector)
         self.pool.append(entry)
+        self.threshold.record_added(number)
         self.stats.added += 1
         return entry
 
     def restore(self, entries: list[PoolEntry], trials: int) -> None:
-        """Continue a campaign: rebuild the pool and the index, skip finished trials."""
+        """Continue a campaign: rebuild the pool, the index and the diversity rule's state
+        (from the entries' trial numbers), skip finished trials."""
         self.pool = list(entries)
         self._index = None
         for entry in entries:
@@ -156,6 +172,10 @@ class Fuzzer:
                 self._index = NearestNeighbourIndex(entry.vector.size)
             self._index.add(entry.vector)
         self.stats.trials = trials
+        rule = self.threshold  # replayed with the same parameters
+        self.threshold = AdaptiveThreshold.replay(
+            rule.start, rule.rule, [e.trial for e in entries], trials, window=rule.window,
+            floor_rate=rule.floor_rate, shrink=rule.shrink, min_fraction=rule.min_fraction)
         self.stats.added = len(entries)
         last = entries[-1].counts_before if entries else {}
         self.stats.too_close = int(last.get("too_close", 0))

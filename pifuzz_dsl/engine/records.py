@@ -130,6 +130,9 @@ class CampaignOptions(_Record):
     record_duplicates: bool = True
     """Every duplicate bug record is written (version 1, which has no such field, always
     did); false: repeated MMSeedBugExt hits are counted, not written."""
+    diversity: Literal["adaptive", "fixed"] = "fixed"
+    """The fuzzer's diversity rule (``engine.diversity``); absent in folders recorded
+    before the adaptive rule, whose pools were grown at a fixed DIV_THRESH."""
     allowed_adapter_modules: list[str] = []
     allowed_policy_modules: list[str] = []
 

@@ -13,12 +13,14 @@ remembered from the campaign's start unless given anew.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from pifuzz_dsl.engine import records
+from pifuzz_dsl.engine.diversity import DIVERSITY_RULES, AdaptiveThreshold, NearestNeighbourIndex
 from pifuzz_dsl.engine.loading import LoadedSpec, LoadError, load_spec_or_ir
 from pifuzz_dsl.engine.seeds import derive_seed
 from pifuzz_dsl.engine.store import (
@@ -177,24 +179,48 @@ def check_records(root: Path, meta: dict[str, Any], compiled: Any) -> None:
             vectors.append(np.asarray(record.get("vector"), dtype=np.float64).ravel())
         except (TypeError, ValueError):
             raise LoadError(f"{root / POOL_FILE}: pool state {index} has no vector") from None
-    _check_diversity(root, vectors, settings.get("div_thresh"))
+    _check_diversity(root, vectors, [record.get("trial") for record in pool],
+                     settings.get("div_thresh"), diversity_rule(meta))
     alpha = typed.options.alpha
     alpha = settings.get("alpha", 0.05) if alpha is None else alpha
     for bug in scan_jsonl(root / BUGS_FILE).records:
         _check_bug(root, bug, oracles, settings, alpha)
 
 
-def _check_diversity(root: Path, vectors: list[np.ndarray], div_thresh: Any) -> None:
+def diversity_rule(meta: dict[str, Any]) -> str:
+    """The campaign's diversity rule: ``fixed`` for folders recorded before the rule."""
+    recorded = meta.get("options") if isinstance(meta.get("options"), dict) else {}
+    rule = recorded.get("diversity", "fixed")
+    return rule if rule in DIVERSITY_RULES else "fixed"
+
+
+def _check_diversity(root: Path, vectors: list[np.ndarray], trials: list[Any],
+                     div_thresh: Any, rule: str) -> None:
+    """Every pool state lies farther than the threshold its trial was judged at from the
+    states before it (the rule's thresholds follow from the trial numbers alone). An index
+    query per state, so a 10⁵-state pool is checked in seconds, not hours."""
     if not isinstance(div_thresh, (int, float)) or len(vectors) < 2:
         return
     if len({v.size for v in vectors}) != 1:
         raise LoadError(f"{root / POOL_FILE}: pool vectors differ in length")
-    matrix = np.stack(vectors)
-    for i in range(1, len(matrix)):
-        nearest = float(np.sqrt(((matrix[:i] - matrix[i]) ** 2).sum(axis=1)).min())
-        if nearest < div_thresh - 1e-9:  # the fuzzer keeps a state only beyond div_thresh
+    if rule == "fixed":
+        thresholds = [float(div_thresh)] * len(vectors)
+    else:
+        if not all(isinstance(t, int) and not isinstance(t, bool) for t in trials) or any(
+                b <= a for a, b in pairwise(trials)):
+            raise LoadError(f"{root / POOL_FILE}: pool trial numbers are not increasing")
+        thresholds = AdaptiveThreshold(float(div_thresh), rule).thresholds_of(trials)
+    index = NearestNeighbourIndex(vectors[0].size)
+    index.add(vectors[0])
+    for i in range(1, len(vectors)):
+        # the fuzzer keeps a state only beyond the threshold (a hair of float slack)
+        limit = thresholds[i] - 1e-9
+        if limit >= 0 and index.within(vectors[i], limit):
+            nearest = index.min_distance(vectors[i])
             raise _disagree(root, "settings.div_thresh", div_thresh,
-                            f"{POOL_FILE}: pool state {i} lies {nearest:.4g} from an earlier one")
+                            f"{POOL_FILE}: pool state {i} lies {nearest:.4g} from an earlier "
+                            f"one (its trial's threshold: {thresholds[i]:.4g})")
+        index.add(vectors[i])
 
 
 def _check_bug(root: Path, bug: dict[str, Any], oracles: list[str], settings: dict[str, Any],
@@ -270,6 +296,8 @@ def remember_limits(root: Path, meta: dict[str, Any], options: Any, records: dic
     record_duplicates = recorded.get("record_duplicates", True)
     if isinstance(record_duplicates, bool):
         options.record_duplicates = record_duplicates
+    # The pool grows on under the rule it was grown with (absent: before the adaptive rule).
+    options.diversity = diversity_rule(meta)
     updated = dict(recorded, pool_size=options.pool_size, time_limit=total)
     if updated != recorded:
         write_json_atomic(root / CAMPAIGN_FILE, {**meta, "options": updated})

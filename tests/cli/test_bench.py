@@ -37,6 +37,7 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
         "box2d.lunar_lander.mmbug.new_over_all_runs",
         "box2d.lunar_lander.mmbug.new_over_full_replay",
         "box2d.lunar_lander.mmbug.batched_over_plain",
+        "fuzzer.per_state_1500_over_1k",
     }
     assert expected <= set(ratios)
     for name, value in ratios.items():
@@ -52,6 +53,9 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
     assert box2d["all_runs"]["rollouts"] >= box2d["new"]["rollouts"] > 0
     fuzzer = data["raw"]["fuzzer"]["runs"]
     assert fuzzer["div0.kdtree"]["same_pool_as_scan"]
+    pool = data["raw"]["pool"]
+    assert pool["pool_size"] >= 1500 and set(pool["windows"]) == {"1k", "1500"}
+    assert pool["heap_bytes_per_state"] > 0 and pool["rss_mb"]["1k"] > 0
     executors = data["raw"]["executors"]["highway"]
     assert set(executors["runs"]) == {"serial", "process"}
     assert all(run["same_bugs_as_serial"] for run in executors["runs"].values())
