@@ -168,6 +168,16 @@ def fuzz(
             "campaign keeps the setting it started with.",
         ),
     ] = False,
+    fixed_threshold: Annotated[
+        bool,
+        typer.Option(
+            "--fixed-threshold",
+            help="Keep the spec's DIV_THRESH for the whole campaign. By default it is the "
+            "starting threshold and shrinks (x0.8 after 1,000 trials that added < 5 %, down "
+            "to DIV_THRESH/16) so the pool keeps growing (docs/pool.md). A resumed "
+            "campaign keeps the rule it started with.",
+        ),
+    ] = False,
     trust_pickle: Annotated[bool, typer.Option("--trust-pickle", help=TRUST_PICKLE_HELP)] = False,
     allow_adapter_module: Annotated[
         list[str] | None,
@@ -308,7 +318,8 @@ def fuzz(
         adapter_prefixes=allowed, policy_prefixes=policy_allowed, executor=executor_name,
         workers=workers, address=address,
         settings_overrides=overrides,
-        options_extra={"record_duplicates": record_duplicates})
+        options_extra={"record_duplicates": record_duplicates,
+                       "diversity": "fixed" if fixed_threshold else "adaptive"})
 
     def on_note(note: str) -> None:
         err_console.print(f"note: {escape(note)}", highlight=False, soft_wrap=True)

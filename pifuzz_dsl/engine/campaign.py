@@ -498,6 +498,8 @@ class Campaign:
                 "added": stats.added,
                 "too_close": stats.too_close,
                 "walk_ended": stats.walk_ended,
+                "threshold": round(self.fuzzer.threshold.value, 6),
+                "threshold_shrinks": self.fuzzer.threshold.shrinks,
             },
             "rollouts": progress.rollouts,
             "rollout_steps": self.worker_steps,

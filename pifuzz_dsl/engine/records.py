@@ -326,7 +326,9 @@ class Summary(_File):
     elapsed_s: float | None = None
     stopped_by: str | None = None
     trials: _Count | None = None
-    fuzzer: dict[str, int] | None = None
+    fuzzer: dict[str, int | float] | None = None
+    """Trial counts; since the adaptive diversity rule also ``threshold`` (the DIV_THRESH
+    in force at the end) and ``threshold_shrinks``."""
     rollouts: _Count | None = None
     rollout_steps: _Count | None = None
     rollouts_per_s: float | None = None

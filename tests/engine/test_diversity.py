@@ -3,17 +3,26 @@ threshold depends on the trial sequence alone, and a resumed fuzzer continues ex
 
 from __future__ import annotations
 
+import json
+from itertools import pairwise
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pifuzz_dsl.engine import records
+from pifuzz_dsl.engine.campaign import CampaignOptions
 from pifuzz_dsl.engine.diversity import (
     AdaptiveThreshold,
     BruteForceIndex,
     NearestNeighbourIndex,
 )
 from pifuzz_dsl.engine.fuzzer import Fuzzer, FuzzSettings
+from pifuzz_dsl.engine.loading import LoadError
+from pifuzz_dsl.engine.resume import _check_diversity, diversity_rule, remember_limits
+from pifuzz_dsl.engine.store import CAMPAIGN_FILE
 from tests.fixtures.toy_domain import GreedyToyPolicy, ToyAdapter
 
 # -- index ---------------------------------------------------------------------------------
@@ -82,7 +91,7 @@ def test_rule_is_a_function_of_the_trial_sequence(added: list[bool], start: floa
     assert used == run_rule(AdaptiveThreshold(start, "adaptive", **params), added)
     # never below the floor, never above the start, never growing
     assert all(start * 0.25 - 1e-12 <= u <= start for u in used)
-    assert all(b <= a for a, b in zip(used, used[1:], strict=False))
+    assert all(b <= a for a, b in pairwise(used))
     # replay from the added trial numbers alone gives the live state at any cut
     cut = min(cut, len(added))
     again = AdaptiveThreshold.replay(start, "adaptive", [t for t in range(cut) if added[t]],
@@ -171,3 +180,47 @@ def test_same_seed_same_pool_and_resume_continues_exactly() -> None:
     assert signature(resumed) == signature(whole)
     assert resumed.threshold.value == whole.threshold.value
     assert resumed.threshold.shrinks == whole.threshold.shrinks
+
+
+# -- campaigns: the recorded rule, and resume's check of a pool against it ------------------
+V1 = Path(__file__).resolve().parents[1] / "fixtures" / "campaigns" / "v1"
+
+
+@pytest.mark.parametrize("folder", sorted(p for p in V1.iterdir() if p.is_dir()),
+                         ids=lambda p: p.name)
+def test_a_folder_from_before_the_rule_resumes_at_a_fixed_threshold(folder: Path,
+                                                                    tmp_path: Path) -> None:
+    meta = json.loads((folder / CAMPAIGN_FILE).read_text())
+    assert "diversity" not in meta["options"]
+    assert records.parse_campaign_meta(meta, folder / CAMPAIGN_FILE).options.diversity == "fixed"
+    assert diversity_rule(meta) == "fixed"
+    assert diversity_rule({**meta, "options": {**meta["options"], "diversity": "adaptive"}}) \
+        == "adaptive"
+    options = CampaignOptions(oracles=list(meta["oracles"]))
+    assert options.diversity == "adaptive"  # what a new campaign gets
+    # remember_limits may rewrite campaign.json: on a copy, never on the fixture
+    (tmp_path / CAMPAIGN_FILE).write_text(json.dumps(meta))
+    remember_limits(tmp_path, meta, options, {"pool": [], "rejudge": []}, None, 1.0)
+    assert options.diversity == "fixed"
+
+
+def test_resume_checks_each_state_against_its_trials_threshold(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pifuzz_dsl.engine import resume
+
+    fuzzer = toy_fuzzer("adaptive", 3.0)
+    for _ in range(600):
+        fuzzer.trial()
+    vectors = [e.vector for e in fuzzer.pool]
+    trials = [e.trial for e in fuzzer.pool]
+    like = fuzzer.threshold
+    assert like.shrinks > 0
+    # the check must replay the toy fuzzer's short window
+    monkeypatch.setattr(resume, "AdaptiveThreshold", lambda start, rule: AdaptiveThreshold(
+        start, rule, like.window, like.floor_rate, like.shrink, like.min_fraction))
+    _check_diversity(tmp_path, vectors, trials, 3.0, "adaptive")  # its own pool passes
+    with pytest.raises(LoadError, match=r"settings\.div_thresh"):
+        # states admitted after a shrink lie closer than 3.0
+        _check_diversity(tmp_path, vectors, trials, 3.0, "fixed")
+    with pytest.raises(LoadError, match="not increasing"):
+        _check_diversity(tmp_path, vectors, trials[::-1], 3.0, "adaptive")
