@@ -22,6 +22,7 @@ Only the normal ("grass") terrain is supported; hardcore obstacles are not model
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -38,6 +39,10 @@ from pifuzz_dsl.engine.adapter import Outcome, View
 
 MAX_STEPS = 1600
 """BipedalWalker-v3's time limit, used as the horizon of a run from any state."""
+TERRAIN_DRAWS_KEPT = 64
+"""Reset seeds whose terrain draws ``ReplayWalker`` keeps (a pool state's candidates all
+replay one reset seed)."""
+_TERRAIN_DRAWS: dict[int, tuple[list[Any], list[Any], dict[str, Any]]] = {}
 
 
 class WalkerState(Recipe):
@@ -56,15 +61,32 @@ class ReplayWalker(BipedalWalker):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         self._destroy()
         self.world = Box2D.b2World()
+        self._reset_seed = seed
         return super().reset(seed=seed, options=options)
 
     def _generate_terrain(self, hardcore: bool) -> None:
-        real_world = self.world
-        self.world = Box2D.b2World()
-        try:
-            super()._generate_terrain(hardcore)
-        finally:
-            self.world = real_world
+        # gymnasium's terrain is drawn first after the reset seeds the generator, so the
+        # drawn heights and the generator's state after them are a function of the seed:
+        # kept per seed, a replay of the same seed sets both instead of drawing again
+        # (the draws ran in a scratch world anyway, which the real world never sees)
+        seed = getattr(self, "_reset_seed", None)
+        kept = None if seed is None or hardcore else _TERRAIN_DRAWS.get(seed)
+        if kept is None:
+            real_world = self.world
+            self.world = Box2D.b2World()
+            try:
+                super()._generate_terrain(hardcore)
+            finally:
+                self.world = real_world
+            if seed is not None and not hardcore:
+                while len(_TERRAIN_DRAWS) >= TERRAIN_DRAWS_KEPT:
+                    _TERRAIN_DRAWS.pop(next(iter(_TERRAIN_DRAWS)))
+                _TERRAIN_DRAWS[seed] = (list(self.terrain_x), list(self.terrain_y),
+                                        copy.deepcopy(self.np_random.bit_generator.state))
+        else:
+            xs, ys, after = kept
+            self.terrain_x, self.terrain_y = list(xs), list(ys)
+            self.np_random.bit_generator.state = copy.deepcopy(after)
         if self.terrain_override is not None:
             self.terrain_y = list(self.terrain_override)
         self.terrain_y = [float(y) for y in self.terrain_y]

@@ -156,3 +156,26 @@ class _Engine:
 
     def __getattr__(self, name):
         return getattr(self.sim, name)
+
+
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 2**31 - 2), edited=st.booleans())
+def test_a_walker_reset_from_kept_terrain_draws_is_a_fresh_one(seed, edited) -> None:
+    """``ReplayWalker`` keeps gymnasium's terrain draws per reset seed; a reset that uses
+    them leaves the env as one that draws again: terrain, clouds, the walker's start and
+    the generator's next draws."""
+    from envs.bipedal_walker import adapter as walker_module
+
+    override = [5.0 + 0.01 * i for i in range(200)] if edited else None
+    states = []
+    for kept in (False, True):
+        if not kept:
+            walker_module._TERRAIN_DRAWS.pop(seed, None)
+        env = walker_module.ReplayWalker()
+        env.terrain_override = override
+        obs, _ = env.reset(seed=seed)
+        assert (seed in walker_module._TERRAIN_DRAWS)
+        states.append((obs.tobytes(), env.terrain_y, env.cloud_poly, env.body_trace(),
+                       env.np_random.uniform(size=3).tolist()))
+        env.close()
+    assert states[0] == states[1]
