@@ -62,6 +62,7 @@ from pifuzz_dsl.engine.adapter import (
     SearchResult,
     View,
 )
+from pifuzz_dsl.engine.rollout import RunStop
 
 _REWARD = {StepOutcome.CRASH: REWARD_CRASH, StepOutcome.SUCCESS: REWARD_SUCCESS}
 _OUTCOME = {StepOutcome.CRASH: Outcome.FAILURE, StepOutcome.SUCCESS: Outcome.SUCCESS}
@@ -70,6 +71,14 @@ _OUTCOME_BY_CODE = {int(StepOutcome.RUNNING): Outcome.TRUNCATED} | {
 }
 """A batched run's outcome by its last step's code (still running: cut at the horizon)."""
 _REWARD_BY_CODE = {int(code): reward for code, reward in _REWARD.items()}
+
+
+def _run(actions: list[int] | None, steps: int, code: int) -> Run:
+    """The run the batched kernel describes by its actions, length and last step's code."""
+    run = Run(outcome=_OUTCOME_BY_CODE[code], steps=steps, actions=actions or [])
+    if code != StepOutcome.RUNNING:
+        run.discounted_return += GAMMA ** (steps - 1) * _REWARD_BY_CODE[code]
+    return run
 
 
 def lane_speed(view: View, lane: int) -> int:
@@ -248,13 +257,28 @@ class HighwaySimulator(SnapshotAdapter):
             return []
         seed_arr = np.array([normalize_seed(s) for s in seeds], dtype=np.uint64)
         histories, ends, codes = run_batch(states, seed_arr, act, self.max_steps, self.traffic)
-        runs = []
-        for actions_i, k, code in zip(histories, ends, codes, strict=True):
-            run = Run(outcome=_OUTCOME_BY_CODE[code], steps=k, actions=actions_i)
-            if code != StepOutcome.RUNNING:
-                run.discounted_return += GAMMA ** (k - 1) * _REWARD_BY_CODE[code]
-            runs.append(run)
-        return runs
+        return [_run(a, k, code) for a, k, code in zip(histories, ends, codes, strict=True)]
+
+    def rollout_batch_until(self, states: list[HighwayState], seeds: list[int], act: ActFn,
+                            stop: RunStop) -> list[Run | None]:
+        """``rollout_batch`` that leaves out the runs ``stop`` no longer wants (``None``):
+        an oracle that has decided a candidate from some of its runs drops the others at
+        the next step, as the one-at-a-time loop skips them. Each run returned is the run
+        ``rollout_batch`` gives for its pair."""
+        if len(states) != len(seeds):
+            raise ValueError(f"{len(states)} states but {len(seeds)} seeds")
+        out: list[Run | None] = [None] * len(states)
+        if not states:
+            return out
+
+        def finished(i: int, actions: list[int], k: int, code: int) -> None:
+            out[i] = _run(actions, k, code)
+            stop.finished(i, out[i])  # type: ignore[arg-type]
+
+        seed_arr = np.array([normalize_seed(s) for s in seeds], dtype=np.uint64)
+        run_batch(states, seed_arr, act, self.max_steps, self.traffic, wanted=stop.wanted,
+                  finished=finished)
+        return out
 
     def solvable(self, state: HighwayState, seed: int) -> bool:
         """Does some action sequence reach cell 100 within the horizon under ``seed``?"""

@@ -26,7 +26,7 @@ one-at-a-time loop on arbitrary states, seeds and policies).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -198,11 +198,20 @@ def run_batch(
     act: ActFn,
     max_steps: int,
     traffic: str = TRAFFIC_ENTRY,
-) -> tuple[list[list[int]], list[int], list[int]]:
+    *,
+    wanted: Callable[[int], bool] | None = None,
+    finished: Callable[[int, list[int], int, int], None] | None = None,
+) -> tuple[list[list[int] | None], list[int], list[int]]:
     """Run every ``(states[i], seeds[i])`` with the policy ``act`` (one call per step for
     the live runs) until it crashes, succeeds or reaches ``max_steps``. Returns per run its
     actions, its number of steps and the last step's ``StepOutcome`` code (``RUNNING``:
-    cut at the horizon)."""
+    cut at the horizon).
+
+    Early stopping (``rollout_batch_until``): ``finished(i, actions, steps, code)`` is
+    told of each run as it ends (in index order within a step), and a run ``wanted(i)``
+    no longer wants is left out (``None`` actions, ``-1`` steps). ``wanted`` is asked
+    before the runs start and after every step in which some run ended: only an ended run
+    can change its answer, so asking after the other steps too would drop the same runs."""
     check_traffic(traffic)
     n = len(states)
     t0, ego, status, c_lane, cell, c_speed = _columns(states)
@@ -217,8 +226,14 @@ def run_batch(
     stochastic = traffic != TRAFFIC_ENTRY
     table = entry_table() if stochastic else None
     live = np.arange(n)
+    if wanted is not None:
+        live = np.array([i for i in range(n) if wanted(i)], dtype=np.int64)
+        lane, ego_cell, v, t0 = lane[live], ego_cell[live], v[live], t0[live]
+        pos, waiting, step_len = pos[live], waiting[live], step_len[live]
+        c_speed, crash_col, obs_col = c_speed[live], crash_col[live], obs_col[live]
+        seed_hash = seed_hash[live]
     taken: list[np.ndarray] = []
-    end_step = np.zeros(n, dtype=np.int64)
+    end_step = np.full(n, -1, dtype=np.int64)
     end_code = np.full(n, int(StepOutcome.RUNNING), dtype=np.int64)
     steps = 0
     while live.size:
@@ -278,9 +293,16 @@ def run_batch(
         if steps >= max_steps:
             ended[:] = True
         if ended.any():
-            end_step[live[ended]] = steps
-            end_code[live[ended]] = code[ended]
+            done = live[ended]
+            end_step[done] = steps
+            end_code[done] = code[ended]
             keep = np.nonzero(~ended)[0]
+            if finished is not None:
+                rows = np.stack(taken, axis=1)[done].tolist()
+                for i, row, c in zip(done.tolist(), rows, code[ended].tolist(), strict=True):
+                    finished(i, row, steps, c)
+            if wanted is not None:
+                keep = keep[np.array([wanted(i) for i in live[keep].tolist()], dtype=bool)]
             live = live[keep]
             lane, ego_cell, v, t0 = lane[keep], ego_cell[keep], v[keep], t0[keep]
             pos, waiting, step_len = pos[keep], waiting[keep], step_len[keep]
@@ -288,7 +310,8 @@ def run_batch(
             seed_hash = seed_hash[keep]
     history = np.stack(taken, axis=1).tolist() if taken else [[] for _ in range(n)]
     ends = end_step.tolist()
-    return [h[:k] for h, k in zip(history, ends, strict=True)], ends, end_code.tolist()
+    return ([h[:k] if k >= 0 else None for h, k in zip(history, ends, strict=True)], ends,
+            end_code.tolist())
 
 
 __all__ = ["NO_CONTACT", "SENTINEL", "run_batch"]

@@ -19,6 +19,7 @@ from envs.highway.dynamics import (
     make_state,
 )
 from envs.highway.observation import OBS_SIZE, observe
+from pifuzz_dsl.engine.adapter import Outcome, Run
 from tests.envs.highway_fixtures import fixture_names, load, walked_states
 
 
@@ -128,3 +129,80 @@ def test_a_policy_that_answers_badly_is_a_clear_error() -> None:
         run_batch([s], np.zeros(1, np.uint64), lambda o: np.zeros(2, np.int64), 5)
     with pytest.raises(ValueError, match="actions must be in"):
         run_batch([s], np.zeros(1, np.uint64), lambda o: np.full(1, 7), 5)
+
+
+class GroupStop:
+    """A ``RunStop`` like MMBug's: runs in groups of ``n`` (a candidate's seeds); a group
+    is dropped once ``limit`` of its runs failed."""
+
+    def __init__(self, n: int, limit: int) -> None:
+        self.n, self.limit = n, limit
+        self.failures: dict[int, int] = {}
+        self.told: list[int] = []
+
+    def wanted(self, i: int) -> bool:
+        return self.failures.get(i // self.n, 0) < self.limit
+
+    def finished(self, i: int, run: Run) -> None:
+        self.told.append(i)
+        if run.outcome is not Outcome.SUCCESS:
+            self.failures[i // self.n] = self.failures.get(i // self.n, 0) + 1
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    states=st.lists(highway_states(), min_size=1, max_size=5),
+    n=st.integers(1, 8),
+    limit=st.integers(1, 3),
+    seed=st.integers(0, 2**64 - 1),
+    traffic=st.sampled_from([TRAFFIC_ENTRY, TRAFFIC_STOCHASTIC]),
+)
+def test_rollout_batch_until_leaves_out_only_unwanted_runs(
+    states: list[HighwayState], n: int, limit: int, seed: int, traffic: str
+) -> None:
+    """Every run returned is the one-at-a-time run, each is told to the stop once, and a
+    run is left out only when its group stopped wanting it."""
+    ad = HighwayAdapter(traffic=traffic)
+    batch = [s for s in states for _ in range(n)]
+    seeds = [(seed + 104729 * k) % 2**64 for k in range(len(batch))]
+    stop = GroupStop(n, limit)
+    out = ad.rollout_batch_until(batch, seeds, IntPolicy(3), stop)
+    reference = _one_at_a_time(ad, batch, seeds, IntPolicy(3))
+    assert sorted(stop.told) == [i for i, run in enumerate(out) if run is not None]
+    for i, run in enumerate(out):
+        if run is None:
+            assert not stop.wanted(i)
+        else:
+            assert run == reference[i]
+    everything = GroupStop(n, 10**6)
+    assert ad.rollout_batch_until(batch, seeds, IntPolicy(3), everything) == reference
+
+
+def test_mmbug_with_early_stopping_finds_the_same_bugs_with_fewer_runs() -> None:
+    """The batched Highway path with and without early stopping: the same findings on a
+    small pool of the shipped spec and policy, and fewer rollouts with it."""
+    import dataclasses
+    import json
+
+    from pifuzz_dsl.engine import bench
+    from pifuzz_dsl.engine.campaign import CampaignOptions, build_oracle_context
+    from pifuzz_dsl.engine.executors import judge_state
+
+    compiled, adapter, policy = bench._load(bench.domain("highway"),
+                                            {"oracle_budget": 40, "phi_seeds": 10})
+    fuzzer = bench._fuzzer(compiled, adapter, policy, 3)
+    bench._grow(fuzzer, 6, 1200)
+    results = {}
+    for early in (True, False):
+        context = build_oracle_context(compiled, adapter, policy,
+                                       CampaignOptions(oracles=["mmbug"], master_seed=3))
+        context.settings = dataclasses.replace(context.settings, early_stop=early)
+        judged = [judge_state(context, ["mmbug"], e) for e in fuzzer.pool]
+        results[early] = (
+            json.dumps([[j.verdicts, [(f.evidence, adapter.state_to_json(f.witness.state))
+                                      for f in j.findings if f.witness]] for j in judged],
+                       sort_keys=True, default=str),
+            context.rollouts.stats.rollouts,
+        )
+    assert results[True][0] == results[False][0]
+    assert results[True][1] < results[False][1], results
