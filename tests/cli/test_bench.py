@@ -46,7 +46,9 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
     for oracle in BENCH_ORACLES:
         entry = highway["oracles"][oracle]
         assert entry["verdicts_agree"]
-        assert entry["batched_rollouts"] == entry["plain_rollouts"]
+        # one at a time, a candidate refuted by its first runs skips the rest (early
+        # stopping), while Highway's batch runs whole chunks: never fewer batched
+        assert entry["batched_rollouts"] >= entry["plain_rollouts"]
     assert highway["overrides"] == {"oracle_budget": 10, "phi_seeds": 3}
     box2d = data["raw"]["box2d"]["lunar_lander"]["oracles"]["mmbug"]
     assert all(box2d[p]["same_findings_as_new"] for p in ("all_runs", "full_replay", "plain"))
