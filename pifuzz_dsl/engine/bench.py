@@ -44,6 +44,7 @@ import numpy as np
 
 from pifuzz_dsl.engine.bench_box2d import bench_box2d, count_box2d_steps
 from pifuzz_dsl.engine.bench_pool import bench_pool, pool_steps
+from pifuzz_dsl.engine.bench_store import bench_store, store_steps
 from pifuzz_dsl.engine.diversity import BruteForceIndex, NearestNeighbourIndex
 
 BENCH_ORACLES = ("mmseedbugbasic", "mmseedbugext", "mmbug")
@@ -85,6 +86,12 @@ class BenchSizes:
     """Pool size the pool section grows to at DIV_THRESH 0 (0: no pool section)."""
     pool_rss_breakdown: bool = False
     """The pool section also measures RSS by import step in a fresh interpreter."""
+    store_pool: int = 0
+    """Pool size of the store section's campaign (``bench_store``; 0: no store section)."""
+    store_rounds: int = 2
+    """Rounds of the store section (each runs both ways)."""
+    store_gaps: tuple[float, ...] = (0.0, 0.01)
+    """Seconds between states when the store section feeds the store records alone."""
 
 
 class BenchError(Exception):
@@ -117,6 +124,9 @@ def load_presets(path: Path | None = None) -> dict[str, BenchSizes]:
                 box2d={k: dict(v) for k, v in p.get("box2d", {}).items()},
                 pool_growth=int(p.get("pool_growth", 0)),
                 pool_rss_breakdown=bool(p.get("pool_rss_breakdown", False)),
+                store_pool=int(p.get("store_pool", 0)),
+                store_rounds=int(p.get("store_rounds", 2)),
+                store_gaps=tuple(float(g) for g in p.get("store_gaps", (0.0, 0.01))),
             )
         return out
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
@@ -436,7 +446,7 @@ def plan(sizes: BenchSizes) -> list[str]:
     """The sections to run, in order (specs that are missing, or whose policy is, are
     left out and reported under ``skipped``)."""
     return [*sizes.domains, "fuzzer", *(["pool"] if sizes.pool_growth else []), "executors",
-            *(["box2d"] if sizes.box2d else [])]
+            *(["box2d"] if sizes.box2d else []), *(["store"] if sizes.store_pool else [])]
 
 
 def count_steps(sizes: BenchSizes) -> int:
@@ -446,6 +456,7 @@ def count_steps(sizes: BenchSizes) -> int:
         len(sizes.domains) * 2 * len(BENCH_ORACLES) + 1 + 4
         + len(executor_domains) * len(sizes.executors) + count_box2d_steps(sizes)
         + (pool_steps(sizes.pool_growth, sizes.pool_rss_breakdown) if sizes.pool_growth else 0)
+        + store_steps(sizes)
     )
 
 
@@ -486,6 +497,8 @@ def run_bench(sizes: BenchSizes, seed: int = 0, step: Step | None = None,
     box2d = [d for d in map(domain_of_name, sizes.box2d) if d.spec.is_file()]
     if box2d:
         bench_box2d(box2d, sizes, seed, result, step)
+    if measured and sizes.store_pool:
+        bench_store(measured, sizes, seed, result, step)
     info["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     usage = resource.getrusage(resource.RUSAGE_SELF)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)

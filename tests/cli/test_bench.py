@@ -38,6 +38,8 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
         "box2d.lunar_lander.mmbug.new_over_full_replay",
         "box2d.lunar_lander.mmbug.batched_over_plain",
         "fuzzer.per_state_1500_over_1k",
+        "store.group_commit_over_fsync_each",
+        "store.records_gap0ms.group_commit_over_fsync_each",
     }
     assert expected <= set(ratios)
     for name, value in ratios.items():
@@ -61,6 +63,9 @@ def test_tiny_bench_writes_positive_ratios(tmp_path: Path) -> None:
     executors = data["raw"]["executors"]["highway"]
     assert set(executors["runs"]) == {"serial", "process"}
     assert all(run["same_bugs_as_serial"] for run in executors["runs"].values())
+    store = data["raw"]["store"]
+    assert store["same_records"]  # group commit writes what fsync-each writes
+    assert store["group_commit_fsyncs"] <= store["fsync_each_fsyncs"]
     machine = data["machine"]
     assert machine["cpu_count"] >= 1 and machine["python"] and machine["torch"]
     assert data["memory"]["peak_rss_mb"] > 0
