@@ -26,8 +26,10 @@ import tracemalloc
 from pathlib import Path
 from typing import Any
 
-POOL_WINDOW = 500
-"""States per timing window (half before the checkpoint, half after)."""
+POOL_WINDOW = 2000
+"""States per timing window (half before the checkpoint, half after; at most half the
+checkpoint). Windows of a few seconds: shorter ones measured the machine's load (a 500-state
+window at 10,000 once took twice a trial's usual time)."""
 TRACED_STATES = 2000
 """States added under ``tracemalloc`` for the heap-per-state figure."""
 
@@ -114,11 +116,11 @@ def bench_pool(domain: Any, sizes: Any, seed: int, result: Any, step: Any) -> No
     compiled, adapter, policy = _load(domain, {})
     fuzzer = _fuzzer(compiled, adapter, policy, seed, 0.0)
     points = checkpoints(largest)
-    half = POOL_WINDOW // 2
     windows: dict[str, Any] = {}
     rss: dict[str, float] = {}
     max_trials = 50 * largest  # a domain whose vectors run out stops here
     for point in points:
+        half = min(POOL_WINDOW, point // 2) // 2
         step(f"pool: DIV_THRESH 0 up to {point:,} states")
         while len(fuzzer.pool) < point - half and fuzzer.stats.trials < max_trials:
             fuzzer.trial()
@@ -140,12 +142,18 @@ def bench_pool(domain: Any, sizes: Any, seed: int, result: Any, step: Any) -> No
         w = windows[_label(point)]
         result.ratios[f"fuzzer.per_state_{_label(point)}_over_1k"] = round(
             first["s_per_added"] / max(w["s_per_added"], 1e-9), 4)
+        # The fuzzer's own cost (walk, vector, index) per trial: an added state's cost also
+        # depends on how many trials find a new vector, which falls as a domain's finite
+        # vector space fills (Highway at DIV_THRESH 0: 1 in 2 trials at 1,000, 1 in 4.6
+        # at 100,000).
+        result.ratios[f"fuzzer.per_trial_{_label(point)}_over_1k"] = round(
+            first["s_per_trial"] / max(w["s_per_trial"], 1e-9), 4)
     pool_now = len(fuzzer.pool)
     index = fuzzer._index
     raw: dict[str, Any] = {
         "domain": domain.name,
         "div_thresh": 0.0,
-        "window_states": POOL_WINDOW,
+        "window_states": {_label(p): min(POOL_WINDOW, p // 2) for p in points},
         "pool_size": pool_now,
         "trials": fuzzer.stats.trials,
         "windows": windows,
@@ -154,7 +162,8 @@ def bench_pool(domain: Any, sizes: Any, seed: int, result: Any, step: Any) -> No
     }
     if len(points) > 1:
         lo, hi = _label(points[0]), _label(points[-1])
-        span = windows[hi]["pool_from"] + windows[hi]["added"] - points[0] - half
+        span = windows[hi]["pool_from"] + windows[hi]["added"] - windows[lo]["pool_from"] \
+            - windows[lo]["added"]
         raw["rss_bytes_per_state"] = round((rss[hi] - rss[lo]) * 2**20 / max(1, span))
     if largest >= 100_000:
         raw["rss_mb_pool_100k"] = rss["100k"]
