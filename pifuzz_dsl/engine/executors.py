@@ -16,7 +16,8 @@ nothing, so it can never be a false bug). A policy error (``PolicyCallError``) i
 environment fault and propagates: the campaign stops with a message naming the policy.
 A worker process that dies breaks its pool; ``ProcessExecutor`` then starts a new pool
 and re-submits every state still in flight, whose judgements are pure functions of the
-state and so come out the same.
+state and so come out the same. ``RayExecutor`` does the same per actor: a dead actor's
+states go to the surviving actors and a new actor is asked for.
 """
 
 from __future__ import annotations
@@ -326,20 +327,45 @@ class _RayJudge:
     def __init__(self, factory: ContextFactory, oracles: list[str]) -> None:
         _worker_init(factory, oracles)
 
+    def ready(self) -> bool:
+        """Answers once the actor has built its context (a replacement joins then)."""
+        return True
+
     def judge(self, entry: PoolEntry) -> StateJudgement:
         return _worker_judge(entry)
 
 
+@dataclass
+class _Slot:
+    """One actor of a ``RayExecutor`` and what the executor knows of it."""
+
+    actor: Any
+    ready: Any
+    """The reference ``actor.ready()`` answers (None once it has)."""
+    load: int = 0
+    """States sent to it and not yet collected."""
+    dead: bool = False
+
+
 class RayExecutor:
-    """Ray actors fed by ``ray.util.ActorPool``, consumed in submission (= pool) order,
-    so the records are those of every other executor.
+    """Ray actors, each sent states directly (at most ``2 × workers`` in flight in all,
+    to the actor with the fewest; Ray runs an actor's calls one after the other, so an
+    actor never waits for the campaign to collect a result before starting its next
+    state), collected in pool order, so the records are those of every other executor.
 
     ``address`` None starts a local Ray with ``workers`` CPUs (no dashboard);
     ``"auto"`` or ``"HOST:PORT"`` joins a running cluster, where the actors must be able
-    to import pifuzz and read the policy file at the same path. An actor that dies is
-    restarted by Ray (``max_restarts``) and its task retried: judging a state is a pure
-    function of the state, so a retry gives the same judgement. At most
-    ``2 × workers`` states are in flight, as with ``ProcessExecutor``."""
+    to import pifuzz and read the policy file at the same path.
+
+    An actor that dies (its process killed, its node gone) is not left to Ray to restart
+    (Ray would retry its states only once the restarted actor is scheduled, which never
+    happens when its node took the only free CPU with it): the states it held are sent
+    again, in pool order, to the surviving actors, and a new actor is asked for, which
+    takes states once it has started (on any node with a free CPU). Judging a state is a
+    pure function of the state, so a state judged again gives the same judgement and the
+    bugs are the same. ``max_restarts`` bounds deaths that make no progress (no state
+    collected in between), so a state that kills every actor stops the campaign with a
+    message instead of looping."""
 
     def __init__(
         self,
@@ -350,10 +376,13 @@ class RayExecutor:
         max_restarts: int = 3,
     ) -> None:
         ray = import_ray()
-        from ray.util import ActorPool
 
         self._ray = ray
         self.workers = workers
+        self.max_restarts = max_restarts
+        self.restarts = 0
+        """Actors replaced so far."""
+        self._stalled = 0
         self._owns_ray = False
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {
@@ -370,49 +399,107 @@ class RayExecutor:
             except (ConnectionError, RuntimeError, ValueError) as err:
                 raise ExecutorError(f"cannot start or join Ray ({err})") from None
             self._owns_ray = True
-        actor_class = ray.remote(
-            num_cpus=1, max_restarts=max_restarts, max_task_retries=max_restarts
-        )(_RayJudge)
-        self._actors = [actor_class.remote(factory, oracles) for _ in range(workers)]
-        self._pool = ActorPool(self._actors)
-        self._in_flight = 0
+        self._factory, self._oracles = factory, oracles
+        self._actor_class = ray.remote(num_cpus=1, max_restarts=0)(_RayJudge)
+        self._slots = [self._new_slot() for _ in range(workers)]
+        self._refs: dict[int, tuple[Any, _Slot]] = {}
+        """Pool index -> (result reference, the slot judging it)."""
+        self._entries: dict[int, PoolEntry] = {}
+        self._next = 0
         self._done: list[StateJudgement] = []
 
-    def _get(self, timeout: float | None) -> StateJudgement:
-        ray = self._ray
-        try:
-            judgement: StateJudgement = self._pool.get_next(timeout=timeout)
-        except ray.exceptions.RayTaskError as err:
-            cause = getattr(err, "cause", None)
-            if isinstance(cause, PolicyCallError):
-                raise cause from None
-            raise
-        except ray.exceptions.RayActorError as err:
+    def _new_slot(self) -> _Slot:
+        actor = self._actor_class.remote(self._factory, self._oracles)
+        return _Slot(actor, actor.ready.remote())
+
+    def _started(self, slot: _Slot) -> bool:
+        if slot.ready is None:
+            return True
+        done, _ = self._ray.wait([slot.ready], timeout=0)
+        if done:
+            slot.ready = None
+        return bool(done)
+
+    def _send(self, index: int) -> None:
+        """Send state ``index`` to the least loaded live actor, preferring started ones
+        (a replacement still building its context would hold it back)."""
+        live = [s for s in self._slots if not s.dead]
+        started = [s for s in live if self._started(s)]
+        slot = min(started or live, key=lambda s: s.load)
+        self._refs[index] = (slot.actor.judge.remote(self._entries[index]), slot)
+        slot.load += 1
+
+    def _replace(self, slot: _Slot, err: Exception) -> None:
+        """``slot``'s actor died: a new actor in its place, its states sent again."""
+        if slot.dead:
+            return
+        self._stalled += 1
+        if self._stalled > self.max_restarts:
             raise ExecutorError(
-                f"a Ray actor died and could not be restarted ({err}); every finished "
-                "record is kept"
-            ) from None
-        self._in_flight -= 1
-        return judgement
+                f"Ray actors died {self._stalled} times while judging pool state "
+                f"{self._next} ({err}); giving up (every finished record is kept)"
+            )
+        slot.dead = True
+        with contextlib.suppress(Exception):
+            self._ray.kill(slot.actor)
+        self.restarts += 1
+        self._slots.append(self._new_slot())
+        for index in sorted(i for i, (_, s) in self._refs.items() if s is slot):
+            self._send(index)
+        self._slots = [s for s in self._slots if not s.dead]
+
+    def _take(self, timeout: float | None) -> StateJudgement | None:
+        """The judgement of the next state in pool order (None: not ready in time)."""
+        ray = self._ray
+        while True:
+            ref, slot = self._refs[self._next]
+            if timeout is not None:
+                done, _ = ray.wait([ref], timeout=timeout)
+                if not done:
+                    return None
+            try:
+                judgement: StateJudgement = ray.get(ref)
+            except ray.exceptions.RayTaskError as err:
+                cause = getattr(err, "cause", None)
+                if isinstance(cause, PolicyCallError):
+                    raise cause from None
+                raise
+            except ray.exceptions.RayActorError as err:
+                self._replace(slot, err)
+                continue
+            del self._refs[self._next]
+            del self._entries[self._next]
+            slot.load -= 1
+            self._next += 1
+            self._stalled = 0
+            return judgement
 
     def submit(self, entry: PoolEntry) -> None:
-        if self._in_flight >= 2 * self.workers:
-            self._done.append(self._get(None))  # the campaign collects it with ready()
-        self._pool.submit(lambda actor, e: actor.judge.remote(e), entry)
-        self._in_flight += 1
+        if not self._refs:
+            # Nothing in flight: this state is the next to hand back (a resumed
+            # campaign's first state is not state 0).
+            self._next = entry.index
+        if len(self._refs) >= 2 * self.workers:
+            judgement = self._take(None)  # the campaign collects it with ready()
+            assert judgement is not None
+            self._done.append(judgement)
+        self._entries[entry.index] = entry
+        self._send(entry.index)
 
     def ready(self) -> list[StateJudgement]:
-        while self._in_flight:
-            try:
-                self._done.append(self._get(0))
-            except TimeoutError:
+        while self._next in self._refs:
+            judgement = self._take(0)
+            if judgement is None:
                 break
+            self._done.append(judgement)
         done, self._done = self._done, []
         return done
 
     def finish(self) -> list[StateJudgement]:
-        while self._in_flight:
-            self._done.append(self._get(None))
+        while self._next in self._refs:
+            judgement = self._take(None)
+            assert judgement is not None
+            self._done.append(judgement)
         done, self._done = self._done, []
         return done
 
@@ -420,11 +507,18 @@ class RayExecutor:
         """Judge one of ``entries`` on each actor and drop the results (see
         ``ProcessExecutor.warm_up``)."""
         ray = self._ray
-        ray.get([a.judge.remote(e) for a, e in zip(self._actors, entries, strict=False)])
+        ray.get([s.actor.judge.remote(e)
+                 for s, e in zip(self._slots, entries, strict=False)])
+
+    @property
+    def actors(self) -> list[Any]:
+        """The live actors' handles (tests kill one)."""
+        return [s.actor for s in self._slots if not s.dead]
 
     def close(self, wait: bool = True) -> None:
-        for actor in self._actors:
-            self._ray.kill(actor)
-        self._actors = []
+        for slot in self._slots:
+            with contextlib.suppress(Exception):
+                self._ray.kill(slot.actor)
+        self._slots = []
         if self._owns_ray:
             self._ray.shutdown()

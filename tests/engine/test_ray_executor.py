@@ -58,3 +58,43 @@ def test_a_missing_ray_gives_an_install_hint(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setitem(sys.modules, "ray", None)  # what `import ray` sees when absent
     with pytest.raises(ExecutorError, match=r"pip install 'pifuzz_dsl\[ray\]'"):
         import_ray()
+
+
+def test_a_dead_ray_actor_is_replaced_and_its_states_judged_again(tmp_path: Path) -> None:
+    """An actor process that dies in the middle of a state (``os._exit`` inside a step,
+    once): its states go to the other actor, a new actor takes its place, and the
+    campaign writes the bugs of a campaign where nothing died."""
+    pytest.importorskip("ray")
+    import ray
+
+    from pifuzz_dsl.engine.campaign import Campaign, CampaignOptions, resolve_oracles
+    from pifuzz_dsl.engine.executors import RayExecutor
+    from pifuzz_dsl.engine.store import CampaignStore
+    from tests.engine.conftest import run_toy_campaign, toy_meta
+    from tests.fixtures.faulty_env import FaultyToyContextFactory
+    from tests.fixtures.toy_domain import GreedyToyPolicy, ToyAdapter, toy_compiled
+
+    run_toy_campaign(tmp_path / "clean", pool_size=12)
+    marker = tmp_path / "actor-died"
+    adapter = ToyAdapter()  # the fuzzer (this process) is healthy; one actor dies once
+    opts = CampaignOptions(oracles=resolve_oracles(None, adapter), master_seed=5, pool_size=12)
+    assert not ray.is_initialized()
+    executor = RayExecutor(FaultyToyContextFactory(opts, {"die_marker": str(marker)}),
+                           opts.oracles, 2)
+    store = CampaignStore.create(tmp_path / "died", toy_meta(opts), {"toy": True})
+    campaign = Campaign(toy_compiled(), adapter, GreedyToyPolicy(), opts, store, executor=executor)
+    try:
+        campaign.run()
+    finally:
+        executor.close()
+        store.close()
+    assert marker.exists(), "the actor must really have died"
+    assert executor.restarts == 1
+    clean, died = load_campaign(tmp_path / "clean"), load_campaign(tmp_path / "died")
+    timing = ("elapsed_s", "oracle_seconds")
+
+    def strip(records: list[dict]) -> list[dict]:
+        return [{k: v for k, v in r.items() if k not in timing} for r in records]
+
+    assert strip(died["bugs"]) == strip(clean["bugs"]) and died["bugs"]
+    assert strip(died["pool"]) == strip(clean["pool"])
