@@ -18,7 +18,7 @@ from pifuzz_dsl.compiler.binding import DEFAULT_ALLOWED_PREFIXES, check_policy, 
 from pifuzz_dsl.compiler.checker import OpChecker, OpInfo
 from pifuzz_dsl.compiler.lints import lint_ops
 from pifuzz_dsl.compiler.monotone import Entry
-from pifuzz_dsl.compiler.settings import Settings, check_settings
+from pifuzz_dsl.compiler.settings import Settings, check_settings, settings_json
 from pifuzz_dsl.inputs import describe_size, read_input_file
 from pifuzz_dsl.language import ast
 from pifuzz_dsl.language.diagnostics import DYNAMIC_CODES, DiagnosticBag
@@ -254,7 +254,7 @@ class _Compiler:
                  "src": f"{self.result.file}:{h.pos.line}:{h.pos.column}" if h.pos else None}
                 for h in harder_items
             ],
-            "settings": settings.model_dump(),
+            "settings": settings_json(settings),
             "operators": [i.ir for i in infos],
             "spec_source": self.text,
         }

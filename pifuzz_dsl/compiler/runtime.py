@@ -95,6 +95,9 @@ class Rejected:
     kind: RejectionKind
     reason: str
     guard_source: str | None = None
+    params: dict[str, int | float | bool] | None = None
+    """The parameters drawn before the refusal (what tells two refused draws apart)."""
+    picked: dict[str, int] | None = None
 
 
 class _Reject(Exception):
@@ -302,6 +305,25 @@ class _Run:
     rng: np.random.Generator
     params: dict[str, Any] = field(default_factory=dict)
     picked: dict[str, int] = field(default_factory=dict)
+    given: tuple[dict[str, Any], dict[str, Any]] | None = None
+    """Recorded parameters and picks to apply instead of drawing (``Operator.apply``)."""
+
+
+def _in_domain(dist: dict[str, Any], x: Any) -> bool:
+    """Is a recorded parameter value one the parameter's domain can draw?"""
+    kind = dist["kind"]
+    if kind == "choice":
+        return any(type(x) is type(v) and x == v for v in dist["values"])
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        return False
+    if kind == "int":
+        return isinstance(x, int) and int(dist["lo"]) <= x <= int(dist["hi"])
+    lo, hi = float(dist["lo"]), float(dist["hi"])
+    if not math.isfinite(float(x)):
+        return False
+    above = x > lo if dist["lo_open"] else x >= lo
+    below = x < hi if dist["hi_open"] else x <= hi
+    return above and below
 
 
 _Stmt = Callable[[View, dict[str, Any], _Run], None]
@@ -354,8 +376,16 @@ def _stmt(ir: dict[str, Any]) -> _Stmt:
     if k == "param":
         name, sample = ir["name"], _sampler(ir["dist"])
 
+        dist = ir["dist"]
+
         def param(v: View, loc: dict[str, Any], run: _Run) -> None:
-            x = sample(run.rng)
+            if run.given is not None:
+                if name not in run.given[0] or not _in_domain(dist, run.given[0][name]):
+                    raise _Reject("bounds", f"no recorded value of `{name}` in its domain",
+                                  where_src)
+                x = run.given[0][name]
+            else:
+                x = sample(run.rng)
             loc[name] = x
             run.params[name] = x
 
@@ -376,7 +406,13 @@ def _stmt(ir: dict[str, Any]) -> _Stmt:
                         cands.append(i)
             if not cands:
                 raise _Reject("not_applicable", f"no element to pick for `{name}`", where_src)
-            i = cands[int(run.rng.integers(len(cands)))]
+            if run.given is not None:
+                i = run.given[1].get(name, -1)
+                if i not in cands:
+                    raise _Reject("not_applicable", f"the recorded pick of `{name}` is not "
+                                  "one the `where` allows", where_src)
+            else:
+                i = cands[int(run.rng.integers(len(cands)))]
             loc[name] = seq[i]
             run.picked[name] = i
 
@@ -519,10 +555,15 @@ class Operator:
         self._body = [_stmt(s) for s in ir["body"]]
         self._fits: View | None = None  # the last input view found to fit the declared state
 
-    def apply(self, view: View, rng: np.random.Generator, helpers: Helpers | None = None,
-              *, check: bool = True) -> Applied | Rejected:
+    def apply(self, view: View, rng: np.random.Generator | None,
+              helpers: Helpers | None = None, *, check: bool = True,
+              given: tuple[dict[str, Any], dict[str, Any]] | None = None
+              ) -> Applied | Rejected:
         """``check=False`` skips the concrete checks: the differential tests use it to
-        test the static proof alone."""
+        test the static proof alone. ``given`` = (params, picked) applies recorded values
+        instead of drawing them (replaying a witness's chain; ``rng`` is then unused): a
+        value outside its parameter's domain, or a pick the ``where`` does not allow, is a
+        rejection like a failed guard."""
         facts = self.facts if check else None
         if facts is not None and view is not self._fits:
             why = view_violation(view, facts.variables)
@@ -531,31 +572,34 @@ class Operator:
                                 self.source)
             self._fits = view  # a state's view is reused by every candidate drawn from it
         work = _copy(view)
-        run = _Run(rng)
+        run = _Run(rng, given=given)  # type: ignore[arg-type]
         loc: dict[str, Any] = {"@helpers": helpers or {}}
         try:
             for s in self._body:
                 s(work, loc, run)
         except _Reject as r:
-            return Rejected(r.kind, r.reason, r.source)  # type: ignore[arg-type]
+            return Rejected(r.kind, r.reason, r.source, dict(run.params),  # type: ignore[arg-type]
+                            dict(run.picked))
         except IRError:
             raise
         except (ArithmeticError, LookupError, TypeError, ValueError, RecursionError) as exc:
             return Rejected("error", f"{self.source}: {type(exc).__name__}: {exc}",
-                            self.source)
+                            self.source, dict(run.params), dict(run.picked))
         if facts is not None:
             why = view_violation(work, facts.variables)
             if why is not None:
                 return Rejected("bounds", f"the candidate does not fit the spec: {why}",
-                                self.source)
+                                self.source, dict(run.params), dict(run.picked))
             try:
                 relation = compare_views(view, work, facts.harder, sets=facts.sets)
             except OrderError as exc:
-                return Rejected("error", f"{self.source}: {exc}", self.source)
+                return Rejected("error", f"{self.source}: {exc}", self.source,
+                                dict(run.params), dict(run.picked))
             if not direction_holds(self.direction, relation):
                 return Rejected("direction", f"the candidate is {relation} than its state "
                                 f"in the `harder when` order, not what a {self.direction} "
-                                "may make", self.source)
+                                "may make", self.source, dict(run.params),
+                                dict(run.picked))
         return Applied(work, run.params, run.picked)
 
     def __repr__(self) -> str:

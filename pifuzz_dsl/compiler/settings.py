@@ -35,6 +35,32 @@ class Settings(BaseModel):
     """Significance level of MMBugSound's one-sided exact test (its false-report rate)."""
     confirm_seeds: int = 100
     """Fresh seeds on which MMBugSound confirms its selected witness."""
+    compose: int = 1
+    """Longest chain of operations an oracle candidate may be (1: one operation, the
+    paper's; engine/candidates.py)."""
+    candidates: Literal["sampled", "distinct"] = "sampled"
+    """``distinct``: a candidate that repeats an earlier one of its stream is drawn again
+    instead of spending budget, and a space smaller than the budget is enumerated once
+    (always so when ``compose`` > 1)."""
+
+    @property
+    def distinct_candidates(self) -> bool:
+        return self.candidates == "distinct" or self.compose > 1
+
+
+OMITTED_AT_DEFAULT = ("compose", "candidates")
+"""Settings an IR holds only when a spec sets them to something else than the default:
+IRs compiled before they existed hash as they did, and mean the same."""
+
+
+def settings_json(settings: Settings) -> dict[str, object]:
+    """The IR's ``settings`` table: every setting, less those of ``OMITTED_AT_DEFAULT``
+    that keep their defaults."""
+    out = settings.model_dump()
+    for name in OMITTED_AT_DEFAULT:
+        if out.get(name) == Settings.model_fields[name].default:
+            del out[name]
+    return out
 
 
 @dataclass(frozen=True)
@@ -63,6 +89,9 @@ RULES: dict[str, _Rule] = {
                    doc="significance level of MMBugSound's confirmation test, in (0, 1)"),
     "confirm_seeds": _Rule("int", 1, 100_000,
                            doc="fresh seeds on which MMBugSound confirms a witness"),
+    "compose": _Rule("int", 1, 8, doc="longest chain of operations an oracle candidate is"),
+    "candidates": _Rule("choice", choices=("sampled", "distinct"),
+                        doc="`distinct`: no candidate of a stream is drawn twice"),
 }
 
 

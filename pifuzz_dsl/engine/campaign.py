@@ -152,6 +152,8 @@ def build_oracle_context(
             chunk=options.chunk if options.batched else 1,
             alpha=options.alpha if options.alpha is not None else getattr(s, "alpha", 0.05),
             confirm_seeds=getattr(s, "confirm_seeds", 100),
+            compose=getattr(s, "compose", 1),
+            distinct=bool(getattr(s, "distinct_candidates", False)),
             record_duplicates=options.record_duplicates,
         ),
         master_seed=options.master_seed,
@@ -451,6 +453,8 @@ class Campaign:
                     else self.adapter.state_to_json(entry.state)
                 ),
             }
+            if w.chain:  # a composed candidate: every operation, in order
+                witness["chain"] = [step.to_json() for step in w.chain]
         record = {
             "id": bug_id,
             "oracle": finding.oracle,

@@ -594,6 +594,34 @@ class _Checker:
             return {"error": f"state_to_json raised {_describe(exc)}"}
 
 
+class ChainOperator:
+    """The chains the oracles draw under ``compose k`` (engine/candidates.py), as one
+    operation to check: a length drawn from 2..k, then each step's operation and
+    parameters, every step applied to the previous result with its guards (and, like the
+    single operations here, without the runtime's concrete checks). The check then holds
+    the whole chain to the direction its operations declare, on the concrete order and in
+    the simulator, like any single operation."""
+
+    def __init__(self, members: list[Any], direction: str, compose: int) -> None:
+        self.members = members
+        self.direction = direction
+        self.compose = compose
+        self.name = f"{direction} chains (2..{compose})"
+        self.source = members[0].source
+
+    def apply(self, view: dict[str, Any], rng: np.random.Generator,
+              helpers: dict[str, Callable[..., Any]]) -> Any:
+        length = int(rng.integers(2, self.compose + 1))
+        result: Any = None
+        for _ in range(length):
+            op = self.members[int(rng.integers(len(self.members)))]
+            result = _raw_apply(op, view, rng, helpers)
+            if getattr(result, "kind", None) is not None:
+                return result
+            view = result.view
+        return result
+
+
 def _raw_apply(op: Any, view: dict[str, Any], rng: np.random.Generator,
                helpers: dict[str, Callable[..., Any]]) -> Any:
     """The operation alone, without the runtime's concrete checks (which would turn a
@@ -648,6 +676,12 @@ def check_operations(
             "be proven")
     ops = list(getattr(compiled, "operators", None)
                or [*compiled.relaxations, *compiled.unrelaxations])
+    compose = int(getattr(s, "compose", 1) or 1)
+    if compose > 1:  # the oracles' chains go the declared direction too (checked as a whole)
+        for direction in ("relax", "unrelax"):
+            members = [op for op in ops if op.direction == direction]
+            if members:
+                ops.append(ChainOperator(members, direction, compose))
     for op in ops:
         report.tallies[op.name] = OperationTally(op.name, op.direction, op.source)
     ops.sort(key=lambda op: op.direction != "relax")  # stable: relaxations first

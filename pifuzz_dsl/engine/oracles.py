@@ -68,6 +68,10 @@ class OracleSettings:
     """MMBugSound's significance level: its chance of reporting a state that is no bug."""
     confirm_seeds: int = 100
     """Fresh seeds, disjoint from ``phi_seeds``, on which MMBugSound tests its witness."""
+    compose: int = 1
+    """Longest chain of operations a candidate may be (the spec's ``compose``)."""
+    distinct: bool = False
+    """No candidate of a stream drawn twice (``candidates distinct``, or ``compose`` > 1)."""
     early_stop: bool = True
     """Leave out the runs that cannot change a verdict (``StateEvaluation.scan``'s
     ``refute`` and ``pure_accept``); False runs every one (the path before, for benches)."""
@@ -126,6 +130,8 @@ class StateEvaluation:
             entry.state,
             generator(ctx.master_seed, "unrelax", entry.index),
             budget,
+            compose=ctx.settings.compose,
+            distinct=ctx.settings.distinct,
         )
         self.relaxed = CandidateStream(
             ctx.adapter,
@@ -134,6 +140,8 @@ class StateEvaluation:
             entry.state,
             generator(ctx.master_seed, "relax", entry.index),
             budget,
+            compose=ctx.settings.compose,
+            distinct=ctx.settings.distinct,
         )
         self.phi_seeds = derive_seeds(ctx.master_seed, ctx.settings.phi_seeds, "phi", entry.index)
         self._runs: dict[tuple[Any, int], Run] = {}

@@ -199,13 +199,33 @@ class PoolRecord(_Record):
 
 
 # -- bugs.jsonl -------------------------------------------------------------------------------
+class ChainStep(_Record):
+    """One operation of a composed witness (``compose`` > 1), as it was applied."""
+
+    operation: str
+    params: dict[str, Any]
+    picked: dict[str, Any]
+
+
 class WitnessRecord(_Record):
+    """How the witness (or MMSeedBugExt's bug state) was made from the pool state.
+    ``operation``, ``params``, ``picked`` are the (first) operation applied; ``chain``,
+    present only when several were, lists every one in order. Records without it (all
+    records before ``compose``) describe a single operation, as they always did."""
+
     role: Literal["unrelaxed", "relaxed-from"]
     operation: str
     direction: Literal["unrelax", "relax"]
     params: dict[str, Any]
     picked: dict[str, Any]
     state: Any
+    chain: list[ChainStep] | None = None
+
+    def steps(self) -> list[ChainStep]:
+        """The operations applied, in order (one or more)."""
+        if self.chain:
+            return list(self.chain)
+        return [ChainStep(operation=self.operation, params=self.params, picked=self.picked)]
 
 
 class BugRecord(_Record):

@@ -38,7 +38,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from pifuzz_dsl.engine.adapter import EnvAdapter, ExhaustiveSearch, Outcome, Run, State
-from pifuzz_dsl.engine.candidates import Candidate, CandidateStream, Operator
+from pifuzz_dsl.engine.candidates import Candidate, CandidateStream, Operator, reapply_chain
 from pifuzz_dsl.engine.dedup import DEFAULT_TOLERANCE, bug_identity
 from pifuzz_dsl.engine.oracles import REGISTRY, Oracle
 from pifuzz_dsl.engine.records import (
@@ -109,6 +109,10 @@ class CampaignEvidence:
     harder: list[dict[str, Any]] | None = None
     """The IR's ``harder`` entries (None: no IR, e.g. a hand-written test domain)."""
     variables: dict[str, Any] | None = None
+    compose: int = 1
+    """The spec's ``compose``: the streams are drawn as the campaign drew them."""
+    distinct: bool = False
+    """``candidates distinct`` (or ``compose`` > 1)."""
     _states: dict[int, State] = field(default_factory=dict)
     _streams: dict[tuple[str, int], CandidateStream] = field(default_factory=dict)
     runs: dict[tuple[str, int], Run] = field(default_factory=dict)
@@ -126,6 +130,7 @@ class CampaignEvidence:
             self._streams[key] = CandidateStream(
                 adapter, list(ops), self.helpers, self.pool_state(adapter, index),
                 generator(self.master_seed, direction, index), self.oracle_budget,
+                compose=self.compose, distinct=self.distinct,
             )
         return self._streams[key]
 
@@ -151,6 +156,17 @@ class ReplayResult:
     @property
     def failed_checks(self) -> list[str]:
         return [name for name, ok in self.checks if not ok]
+
+
+def _chain_problem(cand: Candidate, w: WitnessRecord) -> str:
+    """What differs between a recomputed candidate's chain and the recorded one ("" if
+    nothing; a one-operation candidate and a record without ``chain`` agree)."""
+    made = [[s.operation, canonical(s.params), canonical(s.picked)] for s in cand.steps]
+    told = [[s.operation, canonical(s.params), canonical(s.picked)] for s in w.steps()]
+    if made == told:
+        return ""
+    return (f"chain {[m[0] for m in made]} ({len(made)} operations), recorded "
+            f"{[t[0] for t in told]} ({len(told)})")
 
 
 def canonical(data: Any) -> Any:
@@ -389,6 +405,8 @@ class Verifier:
         else:
             assert rec.pool_index is not None
             self._recompute(rec, w, k, c, direction, ext)
+        if w.chain:
+            self._chain(rec, w, direction, witness if ext else state, ext)
         self._order(rec, state, witness, direction)
 
     def _recompute(self, rec: BugRecord, w: WitnessRecord, k: int, c: CampaignEvidence,
@@ -416,9 +434,32 @@ class Verifier:
             f"picked {canonical(cand.picked)}, recorded {canonical(w.picked)}"
             if canonical(cand.picked) != canonical(w.picked) else "",
             "the resulting state differs from the recorded one" if made != claimed else "",
+            _chain_problem(cand, w),
         ]
         self.check(name, not any(problems), f"candidate {k} of the {direction} stream: "
                    + "; ".join(p for p in problems if p))
+
+    def _chain(self, rec: BugRecord, w: WitnessRecord, direction: str, start: State,
+               ext: bool) -> None:
+        """Re-apply a composed witness's chain step by step from the pool state (each
+        step's operation with its recorded parameters and picks, guards checked on the
+        intermediate state) and compare the result with the recorded state. The stream
+        recomputation above finds the chain by its index; this check needs no campaign."""
+        ops = {op.name: op for op in (self.campaign.unrelaxations if direction == "unrelax"
+                                      else self.campaign.relaxations)} \
+            if self.campaign is not None else {}
+        if not ops:
+            return
+        made = reapply_chain(self.adapter, ops, self.campaign.helpers, start,  # type: ignore[union-attr]
+                             [(s.operation, s.params, s.picked) for s in w.steps()])
+        name = (f"the recorded chain of {len(w.steps())} operations re-applies to the "
+                f"{'bug state' if ext else 'witness'}")
+        if isinstance(made, str):
+            self.check(name, False, made)
+            return
+        claimed = rec.state if ext else w.state
+        self.check(name, canonical(self.adapter.state_to_json(made)) == canonical(claimed),
+                   "the re-applied chain gives another state")
 
     def _order(self, rec: BugRecord, state: State, witness: State, direction: str) -> None:
         c = self.campaign

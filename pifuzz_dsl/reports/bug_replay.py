@@ -213,6 +213,8 @@ def campaign_evidence(opened: OpenedCampaign) -> CampaignEvidence:
         dedup_tolerance=float(options.get("dedup_tolerance") or DEFAULT_TOLERANCE),
         harder=ir.get("harder") if isinstance(ir, dict) else None,
         variables=ir.get("variables") if isinstance(ir, dict) else None,
+        compose=int(getattr(settings, "compose", 1)),
+        distinct=bool(getattr(settings, "distinct_candidates", False)),
     )
 
 
