@@ -43,12 +43,16 @@ class Settings(BaseModel):
     instead of spending budget, and a space smaller than the budget is enumerated once
     (always so when ``compose`` > 1)."""
 
+    action_tolerance: float = 0.0
+    """RuleSeedBug's "different first action": actions whose components all differ by at
+    most this count as the same (continuous actions; 0, the default, compares exactly)."""
+
     @property
     def distinct_candidates(self) -> bool:
         return self.candidates == "distinct" or self.compose > 1
 
 
-OMITTED_AT_DEFAULT = ("compose", "candidates")
+OMITTED_AT_DEFAULT = ("compose", "candidates", "action_tolerance")
 """Settings an IR holds only when a spec sets them to something else than the default:
 IRs compiled before they existed hash as they did, and mean the same."""
 
@@ -92,6 +96,9 @@ RULES: dict[str, _Rule] = {
     "compose": _Rule("int", 1, 8, doc="longest chain of operations an oracle candidate is"),
     "candidates": _Rule("choice", choices=("sampled", "distinct"),
                         doc="`distinct`: no candidate of a stream is drawn twice"),
+    "action_tolerance": _Rule("float", 0.0, 1e9,
+                              doc="RuleSeedBug: largest component difference of two "
+                                  "actions that still counts as the same action"),
 }
 
 

@@ -155,6 +155,7 @@ def build_oracle_context(
             compose=getattr(s, "compose", 1),
             distinct=bool(getattr(s, "distinct_candidates", False)),
             record_duplicates=options.record_duplicates,
+            action_tolerance=float(getattr(s, "action_tolerance", 0.0)),
         ),
         master_seed=options.master_seed,
     )

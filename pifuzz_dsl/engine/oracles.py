@@ -79,6 +79,10 @@ class OracleSettings:
     """Report every MMSeedBugExt hit, also a candidate that realises a state an earlier
     candidate of the same pool state already realised (a duplicate record); False: such
     repeats are counted (``OracleResult.duplicates_skipped``), not reported."""
+    action_tolerance: float = 0.0
+    """RuleSeedBug's "different first action" for continuous actions: two actions count
+    as the same when no component differs by more than this (the spec's
+    ``action_tolerance``; 0: any difference counts, the exact comparison)."""
 
 
 @dataclass
@@ -519,9 +523,11 @@ class RuleSeedBug(Oracle):
             return OracleResult(False)
         seed = ev.entry.seed
         action_s = ev.first_action(ev.entry.state)
+        tolerance = ev.ctx.settings.action_tolerance
 
         def accept(cand: Candidate, runs: list[Run]) -> bool:
-            return not ev.failed(runs[0]) and ev.first_action(cand.state) != action_s
+            return not ev.failed(runs[0]) and actions_differ(
+                ev.first_action(cand.state), action_s, tolerance)
 
         hits, tried = ev.scan(ev.unrelaxed, "unrelax", [seed], accept, stop_at_first=True)
         if not hits:
@@ -537,6 +543,7 @@ class RuleSeedBug(Oracle):
                 "witness_actions": runs[0].actions,
                 "first_action": action_s,
                 "witness_first_action": ev.first_action(cand.state),
+                **({"action_tolerance": tolerance} if tolerance else {}),
                 "candidate_index": k,
             },
             witness=cand,
@@ -552,7 +559,26 @@ class RuleSeedBug(Oracle):
         v.check("the first actions reproduce",
                 [a_s, a_t] == canonical([ev.first_action, ev.witness_first_action]),
                 f"got {a_s} and {a_t}")
-        v.check("the policy's first action differs on the witness", a_s != a_t)
+        tolerance = ev.action_tolerance
+        v.check("the policy's first action differs on the witness",
+                actions_differ(a_s, a_t, tolerance),
+                f"{a_s} and {a_t} differ by no more than {tolerance}" if tolerance else "")
+
+
+def actions_differ(a: Any, b: Any, tolerance: float = 0.0) -> bool:
+    """RuleSeedBug's π(s) ≠ π(t). With ``tolerance`` 0 any difference counts (``!=``, as
+    always: discrete actions, and continuous ones compared exactly). With a positive
+    tolerance (continuous actions; the spec's ``action_tolerance``) the actions differ
+    when some component differs by more than it: a terrain edit inside a lidar's range
+    changes every continuous action by a little, which ``!=`` would always call a
+    different action."""
+    if tolerance <= 0.0:
+        return bool(a != b)
+    x = np.asarray(a, dtype=float).ravel()
+    y = np.asarray(b, dtype=float).ravel()
+    if x.shape != y.shape:
+        return True
+    return bool(np.max(np.abs(x - y), initial=0.0) > tolerance)
 
 
 class MMSeedBugBasic(Oracle):

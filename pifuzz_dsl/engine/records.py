@@ -264,6 +264,8 @@ class WitnessRunEvidence(RunEvidence):
 class RuleEvidence(WitnessRunEvidence):
     first_action: Any
     witness_first_action: Any
+    action_tolerance: _NonNegative = 0.0
+    """The spec's ``action_tolerance`` the actions were compared with (absent: 0, exact)."""
 
 
 class PhiEvidence(_Record):
