@@ -323,6 +323,8 @@ class ReplayAdapter(NarrowAdapter):
         """A policy's action as the simulator receives it in ``step``."""
         space = self.action_space
         if isinstance(space, gym.spaces.Discrete):
+            if isinstance(action, np.integer):  # what a policy's batch gives, per row
+                return int(action)
             return int(np.asarray(action).item())
         return np.asarray(action, dtype=space.dtype).reshape(space.shape)
 
@@ -440,14 +442,19 @@ class ReplayAdapter(NarrowAdapter):
         self._reseeds.append((index, int(seed)))
 
     def step(self, action: Any) -> StepResult:
+        reward, outcome = self._advance(action)
+        return StepResult(np.array(self._obs), reward, outcome)
+
+    def _advance(self, action: Any) -> tuple[float, Outcome | None]:
+        """``step`` without the copy of the observation it hands out: the batched rollouts
+        read their workers' observations themselves (one stack per step)."""
         self._require_state()
         a = self.sim_action(action)
         raw, reward, terminated, truncated, _ = self._env.step(a)
         self._actions.append(self.stored_action(a))
-        obs = np.array(self.observation(self._env, raw))
-        self._obs = obs
-        outcome = self.outcome(self._env, raw, float(reward), bool(terminated), bool(truncated))
-        return StepResult(np.array(obs), float(reward), outcome)
+        self._obs = np.array(self.observation(self._env, raw))
+        reward = float(reward)
+        return reward, self.outcome(self._env, raw, reward, bool(terminated), bool(truncated))
 
     def get_state(self) -> Recipe:
         base = self._require_state()
@@ -667,20 +674,23 @@ class ReplayAdapter(NarrowAdapter):
                 live.append((i, worker, Run(outcome=Outcome.TRUNCATED, steps=0), [1.0]))
             if not live:
                 return out
+            # the workers' observations are read in place (the stack, or a copy, is what
+            # the policy gets);
+            # a worker steps through ``_advance``, ``step`` without its observation copy
             if self.batch_policy_calls:
-                actions = act(np.stack([w.observe() for _, w, _, _ in live]))
+                actions = act(np.stack([w._obs for _, w, _, _ in live]))  # type: ignore[misc]
             else:
-                actions = [act(w.observe()[None])[0] for _, w, _, _ in live]
+                actions = [act(w._obs[None].copy())[0] for _, w, _, _ in live]  # type: ignore[index]
             still = []
             for (i, worker, run, discount), action in zip(live, actions, strict=True):
-                result = worker.step(action)
+                reward, outcome = worker._advance(action)
                 run.actions.append(to_jsonable_action(action))
                 run.steps += 1
-                run.discounted_return += discount[0] * result.reward
+                run.discounted_return += discount[0] * reward
                 discount[0] *= self.gamma
-                if result.outcome is not None or run.steps >= self.max_steps:
-                    if result.outcome is not None:
-                        run.outcome = result.outcome
+                if outcome is not None or run.steps >= self.max_steps:
+                    if outcome is not None:
+                        run.outcome = outcome
                     out[i] = run
                     stop.finished(i, run)
                     free.append(worker)
