@@ -3,11 +3,13 @@ the pool grows, and how much memory does a pool state take (issue 18 §3, §6)?
 
 One fuzzer (the preset's first spec) grows a pool at DIV_THRESH 0, where every trial
 that reaches a new diversity vector adds a state, so the pool reaches 10⁵ states in
-minutes. Seconds per added state are taken in windows of ``POOL_WINDOW`` states centred
-on each checkpoint (1,000, 10,000, 100,000, as far as the preset goes), in the same run,
-so a loaded machine slows the windows alike. The ratio ``fuzzer.per_state_<N>_over_1k``
-is seconds per state at 1,000 over seconds per state at N (the convention of every bench
-ratio, N treated as the "fast" side): ≥ 0.5 means the cost at N is within 2× of 1,000's.
+minutes. Seconds per added state are taken at each checkpoint (1,000, 10,000, 100,000, as
+far as the preset goes) by a copy of the fuzzer restored there, the copies running short
+timed bursts in turn, so a loaded machine slows every pool size alike. The ratio
+``fuzzer.per_state_<N>_over_1k`` is seconds per added state at 1,000 over seconds per
+added state at N (the convention of every bench ratio, N treated as the "fast" side):
+≥ 0.5 means the cost at N is within 2× of 1,000's. ``fuzzer.per_trial_<N>_over_1k`` is
+the same per trial: the fuzzer's own cost, apart from how many walks find a new vector.
 
 Memory: the process's resident set size at each checkpoint, bytes of RSS per added state
 between the first and last checkpoint, the Python heap per state of a traced stretch
@@ -26,10 +28,13 @@ import tracemalloc
 from pathlib import Path
 from typing import Any
 
-POOL_WINDOW = 2000
-"""States per timing window (half before the checkpoint, half after; at most half the
-checkpoint). Windows of a few seconds: shorter ones measured the machine's load (a 500-state
-window at 10,000 once took twice a trial's usual time)."""
+ROUNDS = 40
+BURST = 50
+"""Each pool size runs ``ROUNDS`` bursts of ``BURST`` trials, in turn with the others
+(2,000 trials each; a quarter of that in a preset below 10,000 states, the tiny one).
+Timing one pool size after the other measured the machine's load instead: on this shared
+machine a trial at 100,000 took 1.21 ms in one run and 3.74 ms in the next, while 1,000's
+took 1.27 and 1.83."""
 TRACED_STATES = 2000
 """States added under ``tracemalloc`` for the heap-per-state figure."""
 
@@ -109,34 +114,51 @@ def rss_breakdown(spec: Path) -> dict[str, float] | None:
 
 
 def bench_pool(domain: Any, sizes: Any, seed: int, result: Any, step: Any) -> None:
-    """Fill ``result.raw["pool"]`` and the ``fuzzer.per_state_*_over_1k`` ratios."""
+    """Fill ``result.raw["pool"]`` and the ``fuzzer.per_state_*_over_1k`` ratios.
+
+    One fuzzer grows the pool to the largest checkpoint; at each checkpoint a second
+    fuzzer is restored from the pool so far (``Fuzzer.restore``: the same state, sharing
+    the entries). Then every restored fuzzer runs ``BURST`` trials in turn, ``ROUNDS``
+    times, each burst timed: the machine's load, which changes from second to second on
+    a shared machine, falls on every pool size alike."""
     from pifuzz_dsl.engine.bench import _fuzzer, _load
 
     largest = int(sizes.pool_growth)
     compiled, adapter, policy = _load(domain, {})
     fuzzer = _fuzzer(compiled, adapter, policy, seed, 0.0)
     points = checkpoints(largest)
-    windows: dict[str, Any] = {}
     rss: dict[str, float] = {}
+    at: dict[str, Any] = {}
     max_trials = 50 * largest  # a domain whose vectors run out stops here
     for point in points:
-        half = min(POOL_WINDOW, point // 2) // 2
         step(f"pool: DIV_THRESH 0 up to {point:,} states")
-        while len(fuzzer.pool) < point - half and fuzzer.stats.trials < max_trials:
+        while len(fuzzer.pool) < point and fuzzer.stats.trials < max_trials:
             fuzzer.trial()
-        added0, trials0 = len(fuzzer.pool), fuzzer.stats.trials
-        started = time.perf_counter()
-        while len(fuzzer.pool) < point + half and fuzzer.stats.trials < max_trials:
-            fuzzer.trial()
-        elapsed = time.perf_counter() - started
-        added, trials = len(fuzzer.pool) - added0, fuzzer.stats.trials - trials0
         rss[_label(point)] = round(rss_mb(), 1)
-        windows[_label(point)] = {
-            "pool_from": added0, "added": added, "trials": trials,
-            "seconds": round(elapsed, 4),
-            "s_per_added": round(elapsed / max(1, added), 7),
-            "s_per_trial": round(elapsed / max(1, trials), 7),
+        twin = _fuzzer(compiled, adapter, policy, seed, 0.0)
+        twin.restore(list(fuzzer.pool), fuzzer.stats.trials)
+        at[_label(point)] = twin
+    step("pool: timed bursts at every pool size, in turn")
+    rounds = ROUNDS if largest >= 10_000 else ROUNDS // 4
+    spent = dict.fromkeys(at, 0.0)
+    start = {k: (len(f.pool), f.stats.trials) for k, f in at.items()}
+    for _ in range(rounds):
+        for label, twin in at.items():
+            began = time.perf_counter()
+            for _ in range(BURST):
+                twin.trial()
+            spent[label] += time.perf_counter() - began
+    windows: dict[str, Any] = {}
+    for label, twin in at.items():
+        added = len(twin.pool) - start[label][0]
+        trials = twin.stats.trials - start[label][1]
+        windows[label] = {
+            "pool_from": start[label][0], "added": added, "trials": trials,
+            "seconds": round(spent[label], 4),
+            "s_per_added": round(spent[label] / max(1, added), 7),
+            "s_per_trial": round(spent[label] / max(1, trials), 7),
         }
+    at.clear()
     first = windows[_label(points[0])]
     for point in points[1:]:
         w = windows[_label(point)]
@@ -144,8 +166,8 @@ def bench_pool(domain: Any, sizes: Any, seed: int, result: Any, step: Any) -> No
             first["s_per_added"] / max(w["s_per_added"], 1e-9), 4)
         # The fuzzer's own cost (walk, vector, index) per trial: an added state's cost also
         # depends on how many trials find a new vector, which falls as a domain's finite
-        # vector space fills (Highway at DIV_THRESH 0: 1 in 2 trials at 1,000, 1 in 4.6
-        # at 100,000).
+        # vector space fills (Highway at DIV_THRESH 0: 1 in 2 trials at 1,000, about 1 in
+        # 4.6 at 100,000).
         result.ratios[f"fuzzer.per_trial_{_label(point)}_over_1k"] = round(
             first["s_per_trial"] / max(w["s_per_trial"], 1e-9), 4)
     pool_now = len(fuzzer.pool)
@@ -153,7 +175,7 @@ def bench_pool(domain: Any, sizes: Any, seed: int, result: Any, step: Any) -> No
     raw: dict[str, Any] = {
         "domain": domain.name,
         "div_thresh": 0.0,
-        "window_states": {_label(p): min(POOL_WINDOW, p // 2) for p in points},
+        "rounds": rounds, "burst_trials": BURST,
         "pool_size": pool_now,
         "trials": fuzzer.stats.trials,
         "windows": windows,
@@ -162,8 +184,7 @@ def bench_pool(domain: Any, sizes: Any, seed: int, result: Any, step: Any) -> No
     }
     if len(points) > 1:
         lo, hi = _label(points[0]), _label(points[-1])
-        span = windows[hi]["pool_from"] + windows[hi]["added"] - windows[lo]["pool_from"] \
-            - windows[lo]["added"]
+        span = points[-1] - points[0]
         raw["rss_bytes_per_state"] = round((rss[hi] - rss[lo]) * 2**20 / max(1, span))
     if largest >= 100_000:
         raw["rss_mb_pool_100k"] = rss["100k"]
