@@ -15,13 +15,16 @@ module adds only what is particular to Box2D terrain:
   from Box2D's per-step motion bounds); elsewhere the checked simulator is parked;
 * the body state is a result (the schema marks it read-only), and so is the start:
   ``reset`` runs one world step of its own, so step 0 is compared for every candidate;
+* replayed prefix steps run the physics alone (``replay_physics`` of the env: the
+  engine impulses or motor settings and the world step, without observation, reward or
+  BipedalWalker's ten lidar ray casts), all but the last, which is a full step;
 * the layout is the terrain (plus a domain's own fields, such as the helipad height),
   rebuilt inside every ``reset``; a state's JSON keeps its original form (``reset_seed``,
   ``terrain``, the domain's fields, ``actions``, ``reseeds``), so old campaigns load.
 
-A domain supplies its replay env (``env_class``: a gymnasium env with ``body_trace()``
-and ``agent_bodies()`` that applies ``configure``'s overrides inside ``reset``), its view
-(``snapshot``), outcomes and the JSON model of its recipe.
+A domain supplies its replay env (``env_class``: a gymnasium env with ``body_trace()``,
+``agent_bodies()`` and ``replay_physics(action)`` that applies ``configure``'s overrides
+inside ``reset``), its view (``snapshot``), outcomes and the JSON model of its recipe.
 """
 
 from __future__ import annotations

@@ -22,7 +22,10 @@ not depend on the domain:
   the candidate's rollout (which comes next in an oracle) starts from it instead of
   replaying the prefix again;
 * **batched rollouts** (``rollout_batch``): worker adapters step side by side with one
-  policy call per step for all live runs;
+  policy call per step for all live runs; ``rollout_batch_until`` leaves out the runs an
+  oracle no longer needs (early stopping) and keeps the batch full meanwhile;
+* **quiet replays** (``quiet_replay``): a domain whose env can step its physics alone
+  replays every prefix step but the last that way (no observation, reward or sensors);
 * JSON recipes, caching of views and observations, rendering through
   ``render_mode="rgb_array"``, closing.
 
