@@ -22,9 +22,11 @@ The model of a recovery, each phase bounded pessimistically:
    ``ENGINE_ACCEL * ENGINE_SHARE * cos θ - g``. The main engine's mean acceleration of
    lander and legs is 17.5 u/s² (impulse ``13 * 4/30`` per step on about 4.96 mass
    units; measured 17.3–18.8 on fresh states); the seed's dispersion makes one step's
-   impulse vary by ±50 % (uniformly), so its mean over the ≥ 10 steps of a braking
-   varies by a standard deviation of 9 %: 90 % of it is counted (over 3 deviations below
-   the mean for a 25-step braking). Gravity is 10.
+   impulse vary by ±50 % (uniformly), so its mean over a braking of n steps varies by
+   a standard deviation of 29 % / sqrt(n) (9 % for 10 steps, 6 % for 25): 90 % of it is
+   counted, 1.1 and 1.7 deviations below the mean. A seed whose dispersion stays lower
+   for a whole braking can defeat this; that is one reason it is a model, not a bound.
+   Gravity is 10.
 
 The height needed below the lander's centre is the body's deepest corner at any angle
 (0.66), the fall while righting, the braking distance and ``MARGIN``; the reach is how
