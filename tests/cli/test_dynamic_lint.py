@@ -253,3 +253,28 @@ def test_without_dynamic_lint_is_unchanged() -> None:
 
 def test_bad_samples_is_a_usage_error() -> None:
     assert run("lint", "--dynamic", "--samples", "0", SPECS / "highway.relax").exit_code == 2
+
+
+def test_chains_of_a_composed_spec_are_checked_as_a_whole(tmp_path: Path) -> None:
+    """`compose 2`: the oracles draw chains of two operations, so the check tries them
+    too, one tally per direction; a chain of the unsound relaxation is a counterexample
+    like the operation itself, and the shipped spec's chains pass."""
+    text = ADD_CAR.read_text().replace("truncation failure", "truncation failure\n  compose 2")
+    spec = tmp_path / "composed.relax"
+    spec.write_text(text)
+    policy = ROOT / "policies" / "highway_dqn_v0.zip"
+    r, diags, report = dynamic(tmp_path, spec, "--policy", policy, samples=6)
+    assert r.exit_code == 1, r.output
+    # chains report at their first operation: the relax chains at the relax (17:7), and
+    # the unrelax chains (removals, which `fewer cars` also gets wrong) at the unrelax
+    assert codes_at(diags) == {("RLX801", "error", 17, 7), ("RLX801", "error", 24, 9)}
+    chain = ops(report)["relax chains (2..2)"]
+    assert chain["pairs"] > 0 and chain["counterexample"] > 0
+    assert any(f["operation"] == "relax chains (2..2)" and f["kind"] == "counterexample"
+               for f in report["findings"])
+    assert_pairs_add_up(report)
+    r, _, report = dynamic(tmp_path, SPECS / "highway.relax", "--strict", samples=8)
+    assert r.exit_code == 0, r.output
+    shipped = ops(report)
+    assert shipped["unrelax chains (2..3)"]["pairs"] > 0
+    assert shipped["relax chains (2..3)"]["pairs"] > 0

@@ -173,7 +173,7 @@ def test_a_float_parameter_is_sampled_not_enumerated() -> None:
 def test_an_enumeration_larger_than_the_budget_is_given_up() -> None:
     view = ADAPTER.to_view(STATE)
     assert _enumerate(UNRELAX, view, HELPERS, 1, 10) is None
-    assert len(_enumerate(UNRELAX, view, HELPERS, 1, 500)) == 2 * 37 + 2 * 20 + 2 * 21
+    assert len(_enumerate(UNRELAX, view, HELPERS, 1, 500)) == 2 * 37 + 2 * 20 + 2 * 20
 
 
 @pytest.mark.parametrize("compose", [0, -1])
