@@ -5,8 +5,9 @@
 
 Measured: the same small Highway campaign (the ``quick`` bench preset's overrides, every
 oracle) with ``serial``, and with ``process`` and ``ray`` (a local Ray) for 1 ..
-``--max-workers`` workers, each timed after its workers have started and judged a
-warm-up state (``seconds_warm`` of ``pifuzz bench``'s executor section).
+``--max-workers`` workers, each timed after its workers (the campaign's own process for
+``serial``) have started and judged a warm-up state of another seed (``seconds_warm``
+of ``pifuzz bench``'s executor section).
 
 Simulated beyond the cores this machine has, by a model built from those runs:
 
@@ -95,7 +96,13 @@ def measure(pool: int, seed: int, max_workers: int, executors: list[str],
 
     from pifuzz_dsl.engine.bench import _fuzzer, _grow, domain
     from pifuzz_dsl.engine.builder import load_spec_inputs, make_executor
-    from pifuzz_dsl.engine.campaign import Campaign, CampaignOptions, available_oracles
+    from pifuzz_dsl.engine.campaign import (
+        Campaign,
+        CampaignOptions,
+        available_oracles,
+        build_oracle_context,
+    )
+    from pifuzz_dsl.engine.executors import judge_state
     from pifuzz_dsl.engine.store import POOL_FILE, CampaignStore, read_jsonl
 
     torch.set_num_threads(1)
@@ -110,10 +117,16 @@ def measure(pool: int, seed: int, max_workers: int, executors: list[str],
         # serial, into a folder: its pool records hold each state's judging seconds
         meta = {"master_seed": seed, "oracles": oracles, "policy": {"source": "bench"},
                 "spec": {"domain": "highway"}}
+        # warm-up states (another seed's), judged by every executor's workers before
+        # timing: first calls (torch, lazily built simulators) are not scaling
+        warm = _fuzzer(inputs.compiled, inputs.adapter, inputs.policy, seed + 1)
+        _grow(warm, max_workers, 200 * max_workers)
         serial_times: list[float] = []
         for number in range(repeat):
             # a fresh adapter each time: no run profits from another's caches
             fresh = load_spec_inputs(spec, settings_overrides=overrides)
+            context = build_oracle_context(fresh.compiled, fresh.adapter, fresh.policy, options)
+            judge_state(context, oracles, warm.pool[0])
             folder = scratch / f"serial{number}"
             store = CampaignStore.create(folder, meta, fresh.loaded.ir)
             started = time.perf_counter()
@@ -133,8 +146,6 @@ def measure(pool: int, seed: int, max_workers: int, executors: list[str],
                             "all_seconds": [round(t, 4) for t in serial_times],
                             "states_per_s": round(len(costs) / seconds, 4)})
         print(f"serial: {len(costs) / seconds:.3f} states/s", flush=True)
-        warm = _fuzzer(inputs.compiled, inputs.adapter, inputs.policy, seed + 1)
-        _grow(warm, max_workers, 200 * max_workers)
         for name in executors:
             if name == "serial":
                 continue
