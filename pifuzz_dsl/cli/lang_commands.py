@@ -98,7 +98,8 @@ def _suppressed_text(diags: list[Diagnostic]) -> str:
 
 
 def _plural(n: int, word: str) -> str:
-    return f"{n} {word}{'' if n == 1 else 's'}"
+    ending = "es" if word.endswith(("s", "x")) else "s"  # 3 unrelaxes, not 3 unrelaxs
+    return f"{n} {word}{'' if n == 1 else ending}"
 
 
 def lint(

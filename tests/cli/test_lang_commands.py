@@ -134,10 +134,11 @@ def test_compile_writes_ir_and_prints_summary(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     ir = json.loads(out.read_text(encoding="utf-8"))
     assert ir["domain"] == "highway"
-    assert [o["name"] for o in ir["operators"]] == ["remove_car_ahead", "add_car_ahead"]
-    summary = r.output.strip().splitlines()[-1]
+    names = ["remove_car_ahead", "add_car_ahead", "add_car_behind", "add_fast_car_ahead"]
+    assert [o["name"] for o in ir["operators"]] == names
+    summary = " ".join(r.output.split())  # the line may wrap in a narrow terminal
     assert summary.startswith("compiled ")
-    assert "domain highway, 1 relax, 1 unrelax (remove_car_ahead, add_car_ahead)" in summary
+    assert f"domain highway, 1 relax, 3 unrelaxes ({', '.join(names)})" in summary
     assert f"schema {ir['schema_version']}" in summary
     assert f"ir {ir['ir_hash'][:12]}" in summary
 
