@@ -117,3 +117,26 @@ def test_an_edited_chain_step_fails_replay(composed_campaign: Path, tmp_path: Pa
     assert done.returncode != 0
     text = " ".join((done.stdout + done.stderr).split())
     assert "chain" in text, text[-2000:]
+
+
+@pytest.mark.timeout(600)
+def test_composed_candidates_are_the_same_with_worker_processes(composed_campaign: Path,
+                                                                tmp_path: Path) -> None:
+    """Same spec, policy and seed: the same bugs, chains included, with two workers."""
+    out = tmp_path / "workers"
+    done = subprocess.run(
+        [sys.executable, "-m", "pifuzz_dsl.cli.main", "fuzz", str(SPEC), "--policy",
+         str(WEAK_DQN), "--pool-size", "12", "--seed", "4", "--oracle",
+         "mmseedbugbasic,mmbug", "--set", "oracle_budget=40", "--workers", "2",
+         "--executor", "process", "--quiet", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+
+    def bugs(root: Path) -> list[str]:
+        return sorted(json.dumps({k: v for k, v in json.loads(line).items() if k != "elapsed_s"},
+                                 sort_keys=True)
+                      for line in (root / BUGS_FILE).read_text().splitlines())
+
+    assert bugs(out) == bugs(composed_campaign)
+    assert chained(out)
