@@ -107,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
             "summary": True, "spec": args.spec, "rule": args.rule, "div_thresh": div,
             "minutes": args.minutes, "seed": args.seed, "first_minute": first,
             "last_minute": last,
-            "last_over_first_per_s": round(last["states_per_s"] / max(1e-9, first["states_per_s"]), 3),
+            "last_over_first_per_s": round(
+                last["states_per_s"] / max(1e-9, first["states_per_s"]), 3),
             "last_over_first_per_trial": round(
                 last["states_per_trial"] / max(1e-9, first["states_per_trial"]), 3),
             "final": samples[-1],
