@@ -128,6 +128,9 @@ class CandidateStream:
     _sampling: bool = False
     _ended: bool = False
     """Distinct mode: every candidate was taken (the stream is shorter than the budget)."""
+    _repeats: int = 0
+    """Sampled draws in a row that repeated an earlier candidate, by its draw or by the
+    view it gave (distinct mode's end once it reaches ``MAX_REPEATS``)."""
 
     def __post_init__(self) -> None:
         if self.compose < 1:
@@ -216,6 +219,7 @@ class CandidateStream:
                                     left)
                 if chains is None:
                     self._sampling = True
+                    self._repeats = 0
                 else:
                     order = self.rng.permutation(len(chains)) if chains else []
                     # popped from the end: the shuffled order, first to last
@@ -230,20 +234,28 @@ class CandidateStream:
                 return item
 
     def _draw_new(self) -> tuple[list[Step], Any] | Rejection | None:
-        """A sampled chain unlike every earlier one; None after ``MAX_REPEATS`` repeats."""
+        """A sampled chain unlike every earlier one; None after ``MAX_REPEATS`` repeats in
+        a row (counted across calls: a draw that repeats an earlier view counts too)."""
         assert self._view is not None
-        for _ in range(MAX_REPEATS):
+        while self._repeats < MAX_REPEATS:
             length = int(self.rng.integers(self._length, self.compose + 1))
             drawn = _apply_chain(self.operators, self._view, self.helpers, length, self.rng)
-            if _keys(drawn)[0] not in self._seen:
+            if _keys(drawn, view=False)[0] not in self._seen:
                 return drawn
+            self._repeats += 1
         return None
 
     def _take(self, drawn: tuple[list[Step], Any] | Rejection) -> Candidate | Rejection | None:
         """The stream item of a drawn chain, or None when it repeats an earlier one."""
         draw_key, view_key = _keys(drawn)
         if draw_key in self._seen or (view_key is not None and view_key in self._seen):
+            # Another order of the same steps gives the same view: remember the draw, so
+            # that sampling counts it as the repeat it is (else a space whose every view
+            # was taken is drawn from for ever).
+            self._seen.add(draw_key)
+            self._repeats += 1
             return None
+        self._repeats = 0
         self._seen.add(draw_key)
         if isinstance(drawn, Rejection):
             self.rejections[drawn.kind] += 1
@@ -346,15 +358,17 @@ class _ChainRejection(Rejection):
     before: tuple[Step, ...] = ()
 
 
-def _keys(drawn: tuple[list[Step], Any] | Rejection) -> tuple[str, str | None]:
-    """(draw key, view key): what was drawn, and the view it gave (None: rejected)."""
+def _keys(drawn: tuple[list[Step], Any] | Rejection, view: bool = True
+          ) -> tuple[str, str | None]:
+    """(draw key, view key): what was drawn, and the view it gave (None: rejected, or not
+    asked for: the view's JSON is most of a draw's cost)."""
     if isinstance(drawn, Rejection):
         before = getattr(drawn, "before", ())
         steps = [[s.operation, s.params, s.picked] for s in before]
         return "draw:" + _json([steps, drawn.operation, drawn.kind, drawn.reason]), None
-    steps_, view = drawn
+    steps_, result = drawn
     draw = "draw:" + _json([[s.operation, s.params, s.picked] for s in steps_])
-    return draw, "view:" + _json(view)
+    return draw, ("view:" + _json(result)) if view else None
 
 
 def _json(x: Any) -> str:

@@ -194,3 +194,18 @@ def test_another_master_seed_gives_another_order() -> None:
     a = [getattr(x, "params", None) for x in items(stream(2, seed=5))]
     b = [getattr(x, "params", None) for x in items(stream(2, seed=6))]
     assert a != b and sorted(map(str, a[:10])) != sorted(map(str, b[:10]))
+
+
+def test_a_sampled_space_whose_every_view_was_taken_ends() -> None:
+    """Twelve cars ahead, relaxations chained up to 3: more ordered chains (12·11·10)
+    than the budget, so length 3 is sampled; its 220 views are reached in many orders.
+    Once every view is taken the repeats end the stream (an order of removals seen
+    before used to be drawn again for ever) with each set of removed cars exactly once."""
+    from math import comb
+
+    crowded = make_state((1, 5, 3), [(1, 10 + 6 * i, 1) for i in range(10)]
+                         + [(0, 30, 5), (0, 60, 5)])
+    s = stream(compose=3, ops=list(SPEC.relaxations), state=crowded, budget=500)
+    got = [x for x in items(s) if isinstance(x, Candidate)]
+    assert len(got) == len({key(c) for c in got}) == sum(comb(12, k) for k in (1, 2, 3))
+    assert len(s) == len(got) < 500
