@@ -74,8 +74,12 @@ def may_touch_changed_terrain(env: Any, reference: Counter[Box]) -> bool:
     within one world step? Box2D moves a body at most ``b2_maxTranslation`` and turns it
     at most ``b2_maxRotation`` per step, so a fixture's box grown by that motion (plus
     the contact margins) bounds everything it can touch. ``False`` proves the probe step
-    past the prefix would match the original's; ``True`` only means it has to be run."""
-    changed = list((static_boxes(env) - reference).elements())
+    past the prefix would match the original's; ``True`` only means it has to be run.
+    A piece differs when either side lacks it: one the edit added, and one of the
+    original's the edit took away (a lowered chunk the lander was about to touch is no
+    longer there, wherever its lowered copy lies)."""
+    boxes = static_boxes(env)
+    changed = list(((boxes - reference) + (reference - boxes)).elements())
     if not changed:
         return False
     for body in env.agent_bodies():
