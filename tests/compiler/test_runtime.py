@@ -38,7 +38,9 @@ def test_binding_and_settings(highway):
     assert (s.inc_prob, s.pol_prob, s.div_thresh, s.walk_length) == (0.8, 0.2, 3.6, 3)
     assert (s.oracle_budget, s.phi_seeds, s.truncation, s.max_steps) == (500, 30, "failure", None)
     assert [o.name for o in highway.relaxations] == ["remove_car_ahead"]
-    assert [o.name for o in highway.unrelaxations] == ["add_car_ahead"]
+    assert [o.name for o in highway.unrelaxations] == [
+        "add_car_ahead", "add_car_behind", "add_fast_car_ahead"]
+    assert (s.compose, s.candidates) == (3, "distinct")
     assert highway.relaxations[0].source == "specs/highway.relax:17:7"
     assert len(highway.spec_sha256) == 64 and len(highway.ir_hash) == 64
 
