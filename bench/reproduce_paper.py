@@ -128,10 +128,16 @@ def executor_args(args: argparse.Namespace, workers: int) -> list[str]:
     return out
 
 
+def beside(folder: Path, ending: str) -> Path:
+    """A file next to a campaign folder (not ``with_suffix``: ``div0_pol0.2_seed1`` has a
+    dot in its name)."""
+    return folder.parent / (folder.name + ending)
+
+
 def run_job(job: Job, out: Path, extra: list[str], log: Any) -> Path:
     """Run (or reuse, or resume) one campaign; returns its folder."""
     folder = out / job.domain / job.folder_name
-    sidecar = folder.with_suffix(".job.json")
+    sidecar = beside(folder, ".job.json")
     wanted = job.describe()
     if folder.exists():
         recorded = json.loads(sidecar.read_text()) if sidecar.exists() else None
@@ -161,7 +167,7 @@ def run_job(job: Job, out: Path, extra: list[str], log: Any) -> Path:
 
 
 def run_search(folder: Path, cfg: dict[str, Any], log: Any) -> dict[str, Any] | None:
-    target = folder.with_suffix(".search.json")
+    target = beside(folder, ".search.json")
     if not target.exists():
         cmd = _pifuzz("search", str(folder), "--oracle", cfg["oracle"],
                       "--budget-s", str(cfg["budget_s"]), "--out", str(target))

@@ -101,3 +101,12 @@ def test_a_tiny_reproduction_runs_writes_its_tables_and_reuses_its_campaigns(
     presets_file.write_text(json.dumps(presets))
     with pytest.raises(SystemExit, match="another preset"):
         rp.main(args)
+
+
+def test_each_campaign_has_its_own_job_file_whatever_dots_its_name_holds(tmp_path: Path) -> None:
+    preset, _ = rp.load_preset("full")
+    folders = {rp.beside(tmp_path / j.domain / j.folder_name, ".job.json")
+               for j in rp.plan_jobs(preset, None)}
+    assert len(folders) == len(rp.plan_jobs(preset, None))
+    assert rp.beside(tmp_path / "div0_pol0.2_seed1", ".job.json").name == (
+        "div0_pol0.2_seed1.job.json")
