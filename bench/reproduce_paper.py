@@ -180,6 +180,14 @@ def run_search(folder: Path, cfg: dict[str, Any], log: Any) -> dict[str, Any] | 
     return json.loads(target.read_text())
 
 
+def _elapsed(folder: Path) -> float:
+    """A finished campaign's wall time, from its summary (0 when it has none)."""
+    try:
+        return float(json.loads((folder / "summary.json").read_text())["elapsed_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0.0
+
+
 def _mean_std(values: list[float]) -> tuple[float, float]:
     arr = np.asarray(values, dtype=float)
     if not len(arr):
@@ -269,7 +277,9 @@ def plot_panels(groups: dict[str, list[CampaignRun]], path: Path) -> Path:
 
 def write_markdown(result: dict[str, Any], paper: dict[str, Any], path: Path) -> None:
     lines = [f"# Reproduction: preset `{result['preset']}`", "",
-             f"Seeds {result['seeds']}; {result['seconds']:.0f} s in all; machine load "
+             f"Seeds {result['seeds']}; {result['campaigns']} campaigns, "
+             f"{result['campaign_seconds']:.0f} s of campaign time (this invocation: "
+             f"{result['seconds']:.0f} s, reusing what earlier ones finished); machine load "
              f"{result['load_start']} → {result['load_end']}.", ""]
     for domain, data in result["domains"].items():
         lines += [f"## {domain}", "", f"![Figure 3 {domain}]({data['figure']})", ""]
@@ -283,8 +293,8 @@ def write_markdown(result: dict[str, Any], paper: dict[str, Any], path: Path) ->
                          f"{ref if ref is not None else '—'} |")
         lines += ["", f"Pool sizes at the end: {fig3['pool_sizes']}."]
         if fig3.get("seed2bug_over_basic") is not None:
-            lines.append(f"MMSeedBug2Bug / MMSeedBugBasic: {fig3['seed2bug_over_basic']:.2f} "
-                         "(the paper: 0.99 on LunarLander).")
+            lines.append(f"MMSeedBug2Bug / MMSeedBugBasic: {fig3['seed2bug_over_basic']:.2f}"
+                         + (" (the paper: 0.99)." if domain == "lunar_lander" else "."))
         lines.append("")
         if data.get("table1"):
             ref1 = paper["table1"].get(domain, {})
@@ -372,6 +382,9 @@ def main(argv: list[str] | None = None) -> int:
     if groups:
         plot_panels(groups, args.out / "figure3.png")
     result["seconds"] = time.perf_counter() - started
+    every = [f for group in folders.values() for f in group]
+    result["campaigns"] = len(every)
+    result["campaign_seconds"] = sum(_elapsed(f) for f in every)
     result["load_start"] = load_start
     result["load_end"] = [round(x, 2) for x in os.getloadavg()]
     (args.out / "reproduction.json").write_text(json.dumps(result, indent=1, default=list))
