@@ -660,6 +660,8 @@ class ReplayAdapter(NarrowAdapter):
                     stop.finished(i, out[i])  # type: ignore[arg-type]
             return out
         free = list(reversed(self._workers[: min(len(states), BATCH_WORKERS)]))
+        cls = type(self)
+        direct = cls.observe is ReplayAdapter.observe and cls.step is ReplayAdapter.step
         # a live run: its pair's index, its worker, the run so far, its discount
         live: list[tuple[int, ReplayAdapter, Run, list[float]]] = []
         pending = iter(range(len(states)))
@@ -679,14 +681,24 @@ class ReplayAdapter(NarrowAdapter):
                 return out
             # the workers' observations are read in place (the stack, or a copy, is what
             # the policy gets);
-            # a worker steps through ``_advance``, ``step`` without its observation copy
-            if self.batch_policy_calls:
-                actions = act(np.stack([w._obs for _, w, _, _ in live]))  # type: ignore[misc]
+            # a worker steps through ``_advance``, ``step`` without its observation copy --
+            # unless its class overrides ``observe`` or ``step`` (a user adapter may: then
+            # those are what a run is, and the batch calls them)
+            if direct:
+                observations = [w._obs for _, w, _, _ in live]
             else:
-                actions = [act(w._obs[None].copy())[0] for _, w, _, _ in live]  # type: ignore[index]
+                observations = [w.observe() for _, w, _, _ in live]
+            if self.batch_policy_calls:
+                actions = act(np.stack(observations))
+            else:
+                actions = [act(np.array(o)[None])[0] for o in observations]
             still = []
             for (i, worker, run, discount), action in zip(live, actions, strict=True):
-                reward, outcome = worker._advance(action)
+                if direct:
+                    reward, outcome = worker._advance(action)
+                else:
+                    result = worker.step(action)
+                    reward, outcome = result.reward, result.outcome
                 run.actions.append(to_jsonable_action(action))
                 run.steps += 1
                 run.discounted_return += discount[0] * reward

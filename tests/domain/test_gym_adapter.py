@@ -263,3 +263,57 @@ def test_the_observation_hook_is_what_every_path_shows() -> None:
         fresh.close()
     finally:
         adapter.close()
+
+
+class OverridingLake(FrozenLakeAdapter):
+    """An adapter written before the observation hook: it overrides ``observe`` and
+    ``step`` (as examples/frozen_lake does) to show the policy a one-hot cell."""
+
+    observation_space = __import__("gymnasium").spaces.Box(0.0, 1.0, (16,), np.float32)
+
+    def _one_hot(self, cell: Any) -> np.ndarray:
+        out = np.zeros(16, np.float32)
+        out[int(np.asarray(cell).item())] = 1.0
+        return out
+
+    def observe(self) -> np.ndarray:
+        return self._one_hot(super().observe())
+
+    def step(self, action: Any) -> Any:
+        result = super().step(action)
+        return type(result)(self._one_hot(result.observation), result.reward, result.outcome)
+
+
+@settings(max_examples=5, deadline=None)
+@given(SEEDS)
+def test_an_adapter_overriding_observe_and_step_batches_through_them(init: int) -> None:
+    """The batched path steps its workers by ``observe``/``step`` when a subclass
+    overrides them (its own shortcut skipped them once, and the policy saw raw cells)."""
+    adapter = wrap(OverridingLake())
+    fresh = wrap(OverridingLake())
+    try:
+        def pick(obs: np.ndarray) -> np.ndarray:
+            assert obs.shape[1:] == (16,)
+            return act(np.argmax(obs, axis=1))
+
+        plain = wrap(FrozenLakeAdapter())
+        states = [walked(plain, init + i, i % 4)[0] for i in range(6)]
+        plain.close()
+        seeds = [init % 1000 + i for i in range(len(states))]
+        one_at_a_time = [single_rollout(fresh, pick, s, r)
+                         for s, r in zip(states, seeds, strict=True)]
+        assert adapter.rollout_batch(states, seeds, pick) == one_at_a_time
+        assert adapter.rollout_batch_until(states, seeds, pick, _WantAll()) == one_at_a_time
+    finally:
+        adapter.close()
+        fresh.close()
+
+
+class _WantAll:
+    """A ``RunStop`` that wants every run (early stopping's path, nothing left out)."""
+
+    def wanted(self, i: int) -> bool:
+        return True
+
+    def finished(self, i: int, run: Any) -> None:
+        pass
